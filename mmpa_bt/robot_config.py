@@ -1,0 +1,103 @@
+"""Robot configuration (configs/robots/*.yaml): which drivers, hand-eye, named poses.
+
+Units: metres; human-facing 6-vectors ``[x, y, z, roll, pitch, yaw]`` in metres and
+degrees; joints in radians.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = REPO_ROOT / "configs"
+DEFAULT_ROBOT = CONFIGS / "robots" / "sim.yaml"
+
+
+class RobotConfigError(Exception):
+    """A robot config is missing or invalid; the message names file and field."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class SimSection(_Strict):
+    world: str | None = None  # relative to the robot config file; None = embedded default
+
+
+class BusSection(_Strict):
+    config: str | None = None  # zenoh json5, relative to the robot config file
+
+
+class RobotConfig(_Strict):
+    robot_id: str = Field(pattern=r"^[A-Za-z0-9_\-]+$")
+    kind: Literal["sim", "real"]
+    arm_model: str
+    T_tcp_camera_xyzrpy: list[float]
+    T_mobile_base_xyzrpy: list[float] = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    named_poses: dict[str, list[float]] = {}
+    request_timeout_s: float = Field(default=5.0, gt=0)
+    sim: SimSection = SimSection()
+    bus: BusSection = BusSection()
+    source: Path | None = None
+
+    @field_validator("T_tcp_camera_xyzrpy", "T_mobile_base_xyzrpy")
+    @classmethod
+    def _six(cls, v: list[float]) -> list[float]:
+        if len(v) != 6 or not all(np.isfinite(v)):
+            raise ValueError("expected [x, y, z, roll, pitch, yaw] (m, deg), 6 finite numbers")
+        return v
+
+    @field_validator("named_poses")
+    @classmethod
+    def _joints(cls, v: dict[str, list[float]]) -> dict[str, list[float]]:
+        for name, q in v.items():
+            if len(q) != 6 or not all(np.isfinite(q)):
+                raise ValueError(f"{name}: expected 6 finite joint angles (rad)")
+        return v
+
+    @property
+    def T_tcp_camera(self) -> np.ndarray:
+        from mmpa_bt.geometry import T_from_xyzrpy
+        return T_from_xyzrpy(self.T_tcp_camera_xyzrpy)
+
+    @property
+    def T_mobile_base(self) -> np.ndarray:
+        from mmpa_bt.geometry import T_from_xyzrpy
+        return T_from_xyzrpy(self.T_mobile_base_xyzrpy)
+
+    def named_pose_arrays(self) -> dict[str, np.ndarray]:
+        return {k: np.asarray(v, dtype=float) for k, v in self.named_poses.items()}
+
+    def resolve(self, relative: str | None) -> Path | None:
+        """A path given relative to this config file."""
+        if relative is None:
+            return None
+        base = self.source.parent if self.source else CONFIGS / "robots"
+        return (base / relative).resolve()
+
+
+def load_robot_config(path: str | os.PathLike[str] | None = None) -> RobotConfig:
+    """Load a robot config; ``None`` gives the embedded simulated robot."""
+    p = Path(path) if path is not None else DEFAULT_ROBOT
+    if not p.is_file():
+        raise RobotConfigError(f"{p}: robot config not found")
+    try:
+        raw = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as exc:
+        raise RobotConfigError(f"{p}: not valid YAML: {exc}") from None
+    if not isinstance(raw, dict):
+        raise RobotConfigError(f"{p}: expected a mapping")
+    try:
+        cfg = RobotConfig.model_validate(raw)
+    except ValidationError as exc:
+        raise RobotConfigError("\n".join(
+            f"{p}: {'.'.join(str(x) for x in e['loc'])}: {e['msg']}" for e in exc.errors())) from None
+    cfg.source = p.resolve()
+    return cfg
