@@ -9,7 +9,7 @@ T_tcp_camera_xyzrpy: [0.0, 0.07, 0.03, 0.0, 0.0, 0.0]
 T_mobile_base_xyzrpy: [0.25, 0.0, 0.55, 0.0, 0.0, 0.0]
 # Named joint poses (radians) that tree nodes such as `move_named` refer to.
 named_poses:
-  stow: [0.0, -2.2, 2.3, -1.67, -1.5708, 0.0]
+  stow: [0.0, -1.9, 2.2, -1.87, -1.5708, 0.0]   # the sim arm starts here
   home: [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]
 # Request/reply deadline for each driver call (seconds).
 request_timeout_s: 5.0

@@ -1,0 +1,42 @@
+# make test / make demo bootstrap a fresh machine first: system libraries that Open3D
+# needs (apt-get when root, otherwise the exact command is printed), a .venv, and the
+# package in editable mode with its dev extras.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed-stamp
+SYSTEM_LIBS := libusb-1.0-0 libgl1 libegl1 libgomp1
+DEMO_OUT ?= out/demo
+
+.PHONY: test demo bootstrap system-deps clean
+
+system-deps:
+	@if command -v dpkg >/dev/null 2>&1; then \
+	  missing=""; for p in $(SYSTEM_LIBS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	  if [ -n "$$missing" ]; then \
+	    if [ "$$(id -u)" = 0 ]; then \
+	      echo "Installing system libraries:$$missing"; \
+	      apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; \
+	    else \
+	      echo "Missing system libraries:$$missing"; \
+	      echo "Run: sudo apt-get update && sudo apt-get install -y$$missing"; exit 1; \
+	    fi; \
+	  fi; \
+	else echo "No dpkg here: make sure these libraries are installed: $(SYSTEM_LIBS)"; fi
+
+$(STAMP): pyproject.toml
+	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "Python >= 3.11 is required, found " + sys.version.split()[0])'
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q -e '.[dev]'
+	@touch $(STAMP)
+
+bootstrap: system-deps $(STAMP)
+
+test: bootstrap
+	$(VENV)/bin/python -m pytest -q
+
+demo: bootstrap
+	$(VENV)/bin/mmpa demo --out $(DEMO_OUT)
+
+clean:
+	rm -rf $(VENV) out .pytest_cache

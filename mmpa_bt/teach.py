@@ -1,0 +1,172 @@
+"""One-shot teaching in simulation with a scripted demonstration (DESIGN.md §1).
+
+The scripted operator parks nothing (the base stands at its start pose, which becomes
+the taught parking pose), places the wrist camera at the demo world's sampling pose,
+captures the reference cloud, then demonstrates the valve-turning path: the arm really
+moves along it over the bus while the path is recorded at a fixed rate. The bundle and
+a task file are written atomically at the end; an error or Ctrl-C before then leaves no
+partial bundle.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mmpa_bt.bundle import Bundle, now_iso, save_bundle
+from mmpa_bt.connection import RobotConnection
+from mmpa_bt.geometry import inv_T
+from mmpa_bt.path import TaughtPath
+from mmpa_bt.progress import ProgressPrinter
+from mmpa_bt.robot_config import RobotConfig
+
+SCRIPTED_DEMOS = ("valve",)
+
+TASK_TEMPLATE = """\
+# Task tree of {task!r}, taught {created} (mmpa teach --scripted {demo}).
+# Edit freely; `mmpa validate {file}` checks it. Units are in the key names.
+version: 1
+task: {task}
+bundle: {bundle}            # relative to this file
+tree:
+  selector:
+    name: do_or_recover
+    children:
+      - sequence:
+          name: {task}
+          children:
+            - navigate: {{timeout_s: 120}}
+            - retry:                  # beta: IPE iterations at most; never retries a fatal reason
+                attempts: 5
+                child:
+                  ipe: {{alpha: {{translation_m: 0.002, rotation_deg: 0.5}}}}
+            - adapt_path: {{}}
+            - plan_and_execute: {{speed_scale: 0.5}}
+      - sequence:
+          name: recover
+          children:
+            - stop_arm: {{}}
+            - move_named: {{pose: stow}}
+            - fail: {{}}              # the task still ends as a failure, with its reason
+"""
+
+
+class TeachError(RuntimeError):
+    """Teaching could not be completed (nothing was written)."""
+
+
+@dataclass
+class TeachResult:
+    task_file: Path
+    bundle_dir: Path
+    samples: int
+    reference_points: int
+
+
+def _wait_motion(arm, motion_id: str, timeout_s: float) -> None:
+    from drivers.clients import MotionState
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        st = arm.motion_status(motion_id)
+        if st.state == MotionState.SUCCEEDED:
+            return
+        if st.done:
+            raise TeachError(f"arm motion {motion_id} ended {st.state.value}: {st.error_code} {st.error_message}")
+        if time.monotonic() > deadline:
+            arm.stop()
+            raise TeachError(f"arm motion {motion_id} did not finish within {timeout_s:.0f} s")
+        time.sleep(0.01)
+
+
+def _move_to(conn: RobotConnection, q_goal: np.ndarray, limits, speed_scale: float) -> None:
+    from mmpa_bt.planning import plan_transfer
+
+    arm = conn.clients.arm
+    plan = plan_transfer(arm.get_state().q, q_goal, limits, speed_scale)
+    if not plan.ok:
+        raise TeachError(f"cannot plan the move: {plan.message}")
+    _wait_motion(arm, arm.move_joints(plan.q, plan.t), timeout_s=60.0 + float(plan.t[-1]))
+
+
+def teach_scripted(task: str, out_dir: Path, cfg: RobotConfig, conn: RobotConnection, *,
+                   demo: str = "valve", rate_hz: float = 20.0, reference_voxel_m: float = 0.002,
+                   printer: ProgressPrinter | None = None) -> TeachResult:
+    """Teach ``task`` in the simulated world behind ``conn``; write ``out_dir/<task>.yaml``
+    and ``out_dir/<task>.bundle``."""
+    from mmpa_bt.demos import look_at_T_map_camera, map_path_to_base, valve_turn_T_map_tcp
+    from mmpa_bt.kinematics import kinematics_for
+    from mmpa_bt.planning import JointLimits
+    from mmpa_bt.rgbd import frame_to_cloud
+
+    if demo not in SCRIPTED_DEMOS:
+        raise TeachError(f"unknown scripted demonstration {demo!r} (known: {', '.join(SCRIPTED_DEMOS)})")
+    if conn.world is None:
+        raise TeachError("scripted teaching needs the simulated robot (robot config kind: sim)")
+    printer = printer or ProgressPrinter()
+    kin = kinematics_for(cfg.arm_model)
+    limits = JointLimits.ur5e()
+    landmarks = conn.world.config.demo
+    arm, camera, base = conn.clients.arm, conn.clients.camera, conn.clients.base
+
+    T_map_mobile = base.get_pose()
+    T_map_base = T_map_mobile @ cfg.T_mobile_base
+    printer.line(f"teach {task!r}: taught parking pose recorded (x {T_map_mobile[0, 3]:.3f} m, y {T_map_mobile[1, 3]:.3f} m)")
+
+    # 1. place the camera at the sampling pose and capture the reference
+    T_map_camera = look_at_T_map_camera(np.asarray(landmarks.sampling_camera.position),
+                                        np.asarray(landmarks.sampling_camera.look_at))
+    T_base_tcp_sampling = inv_T(T_map_base) @ T_map_camera @ inv_T(cfg.T_tcp_camera)
+    q_sampling = kin.ik_nearest(T_base_tcp_sampling, arm.get_state().q)
+    if q_sampling is None:
+        raise TeachError("the sampling pose of the demo world is out of the arm's reach")
+    _move_to(conn, q_sampling, limits, speed_scale=0.5)
+    state = arm.get_state()
+    frame = camera.capture()
+    cloud = frame_to_cloud(frame)
+    if len(cloud.points) < 1000:
+        raise TeachError(f"the reference capture has only {len(cloud.points)} points: is the scene in view?")
+    reference = cloud.voxel_down_sample(reference_voxel_m) if reference_voxel_m > 0 else cloud
+    printer.line(f"reference captured: {frame.valid_count()} depth readings -> {len(reference.points)} points "
+                 f"(voxel {reference_voxel_m * 1000:.1f} mm)")
+
+    # 2. demonstrate the path: the arm moves along it while it is recorded
+    t, T_map_tcp, events = valve_turn_T_map_tcp(np.asarray(landmarks.valve.center), np.asarray(landmarks.valve.axis),
+                                                landmarks.valve.radius, rate_hz=rate_hz)
+    T_base_tcp = map_path_to_base(T_map_tcp, T_map_base)
+    q_path = []
+    seed = state.q
+    for i, T in enumerate(T_base_tcp):
+        q = kin.ik_nearest(T, seed)
+        if q is None:
+            raise TeachError(f"demonstration sample {i} is out of reach")
+        q_path.append(q)
+        seed = q
+    q_path = np.asarray(q_path)
+    _move_to(conn, q_path[0], limits, speed_scale=0.5)
+    motion = arm.move_joints(q_path, t - t[0])
+    _wait_motion(arm, motion, timeout_s=60.0 + float(t[-1]))
+    recorded = TaughtPath(t=t - t[0], T_base_tcp=np.stack([kin.fk(q) for q in q_path]), q=q_path, events=events)
+    printer.line(f"path demonstrated and recorded: {len(recorded)} samples at {rate_hz:g} Hz over {recorded.t[-1]:.1f} s")
+    _move_to(conn, state.q, limits, speed_scale=0.5)
+
+    # 3. write bundle and task file (atomically)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    bundle = Bundle(task=task, robot_id=cfg.robot_id, arm_model=cfg.arm_model, created=now_iso(),
+                    T_map_mobile=T_map_mobile, sampling_q=state.q, T_base_tcp_sampling=kin.fk(state.q),
+                    T_tcp_camera=cfg.T_tcp_camera, intrinsics=frame.intrinsics, reference=reference,
+                    path=recorded)
+    bundle_dir = save_bundle(bundle, out_dir / f"{task}.bundle")
+    task_file = out_dir / f"{task}.yaml"
+    text = TASK_TEMPLATE.format(task=task, created=bundle.created, demo=demo, file=task_file.name,
+                                bundle=bundle_dir.name)
+    tmp = task_file.with_name(f".{task_file.name}.tmp")
+    tmp.write_text(text)
+    tmp.replace(task_file)
+    printer.line(f"wrote {task_file} and {bundle_dir}")
+    return TeachResult(task_file=task_file, bundle_dir=bundle_dir, samples=len(recorded),
+                       reference_points=len(reference.points))
