@@ -1,0 +1,147 @@
+"""IPE math (paper eq. 11-20): camera offset from registration, base-offset update,
+next sampling pose and the convergence test against alpha.
+
+Frames (DESIGN.md §3): index 0 is the teaching stage, k the k-th IPE iteration.
+``T_base_camera_0`` is the taught sampling camera pose in the taught arm-base frame B_0;
+``T_base_camera_k`` is the camera pose at iteration k in the current arm-base frame B_k
+(from FK of the arm's measured joints and the hand-eye ``T_tcp_camera``).
+
+- Base offset ``dT_B``: ``p_base_k = dT_B @ p_base_0`` (the paper's Delta R_B, Delta t_B, eq. 14).
+- Camera offset ``dT_C``: ``p_cam_k = dT_C @ p_cam_0`` (the paper's Delta R_C, Delta t_C, eq. 13).
+
+No I/O here: the behaviour that runs IPE moves the arm, captures, registers and calls
+these functions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from mmpa_bt.geometry import inv_T, rotation_angle_deg, translation_norm, xyzrpy_from_T
+
+__all__ = [
+    "Alpha",
+    "camera_offset_from_registration",
+    "update_base_offset",
+    "update_base_offset_components",
+    "next_sampling_T_base_camera",
+    "next_sampling_T_base_tcp",
+    "camera_offset_within",
+    "offset_summary",
+]
+
+#: Tolerance for accepting a 4x4 as rigid (registration results are float64 but may have
+#: accumulated round-off over many ICP iterations).
+_RIGID_TOL = 1e-5
+
+
+@dataclass(frozen=True)
+class Alpha:
+    """IPE convergence threshold on the camera offset: ``translation_m`` (m), ``rotation_deg`` (deg)."""
+
+    translation_m: float = 0.002
+    rotation_deg: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("translation_m", "rotation_deg"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
+                raise ValueError(f"Alpha.{name} must be a finite number > 0, got {v!r}")
+            object.__setattr__(self, name, float(v))
+
+
+def _check_T(T: np.ndarray, name: str) -> np.ndarray:
+    arr = np.asarray(T, dtype=float)
+    if arr.shape != (4, 4):
+        raise ValueError(f"{name} must be 4x4, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite (contains NaN or inf)")
+    R = arr[:3, :3]
+    if (not np.allclose(R @ R.T, np.eye(3), atol=_RIGID_TOL) or abs(np.linalg.det(R) - 1.0) > _RIGID_TOL
+            or not np.allclose(arr[3], [0.0, 0.0, 0.0, 1.0], atol=_RIGID_TOL)):
+        raise ValueError(f"{name} is not a rigid transform")
+    return arr
+
+
+def camera_offset_from_registration(T_target_source: np.ndarray) -> np.ndarray:
+    """``dT_C`` from a registration of the current capture (source, camera k frame) onto the
+    taught reference (target, camera 0 frame): ``p_cam_0 = T_target_source @ p_cam_k``, so
+    ``dT_C = inv(T_target_source)`` maps ``p_cam_0`` to ``p_cam_k``."""
+    return inv_T(_check_T(T_target_source, "T_target_source"))
+
+
+def update_base_offset(T_base_camera_k: np.ndarray, dT_C: np.ndarray, T_base_camera_0: np.ndarray) -> np.ndarray:
+    """Paper eq. 19-20 in matrix form: ``dT_B = T_base_camera_k @ dT_C @ inv(T_base_camera_0)``.
+
+    ``T_base_camera_k``: camera at iteration k in B_k; ``T_base_camera_0``: taught camera in B_0.
+    Returns ``dT_B`` with ``p_base_k = dT_B @ p_base_0``.
+    """
+    T_k = _check_T(T_base_camera_k, "T_base_camera_k")
+    dT_C = _check_T(dT_C, "dT_C")
+    T_0 = _check_T(T_base_camera_0, "T_base_camera_0")
+    return T_k @ dT_C @ inv_T(T_0)
+
+
+def update_base_offset_components(
+    R_base_camera_k: np.ndarray,
+    t_base_camera_k: np.ndarray,
+    dR_C: np.ndarray,
+    dt_C: np.ndarray,
+    R_base_camera_0: np.ndarray,
+    t_base_camera_0: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Paper eq. 19 and 20 written out as in the paper (rotation 3x3, translation (3,) m):
+
+    ``dR_B = R_k dR_C R_0^-1`` and ``dt_B = -R_k dR_C R_0^-1 t_0 + R_k dt_C + t_k``,
+    with ``R_k, t_k`` = camera k in B_k (the paper's R^{C_k}_{B_k}, t^{C_k}_{B_k}) and
+    ``R_0, t_0`` = camera 0 in B_0. Returns ``(dR_B, dt_B)``.
+    """
+    R_k = np.asarray(R_base_camera_k, dtype=float).reshape(3, 3)
+    t_k = np.asarray(t_base_camera_k, dtype=float).reshape(3)
+    dR = np.asarray(dR_C, dtype=float).reshape(3, 3)
+    dt = np.asarray(dt_C, dtype=float).reshape(3)
+    R_0 = np.asarray(R_base_camera_0, dtype=float).reshape(3, 3)
+    t_0 = np.asarray(t_base_camera_0, dtype=float).reshape(3)
+    for name, v in (("R_base_camera_k", R_k), ("t_base_camera_k", t_k), ("dR_C", dR), ("dt_C", dt),
+                    ("R_base_camera_0", R_0), ("t_base_camera_0", t_0)):
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"{name} must be finite")
+    R_0_inv = np.linalg.inv(R_0)  # the paper's R^{C_o -1}_{B_o}
+    dR_B = R_k @ dR @ R_0_inv
+    dt_B = -R_k @ dR @ R_0_inv @ t_0 + R_k @ dt + t_k
+    return dR_B, dt_B
+
+
+def next_sampling_T_base_camera(dT_B: np.ndarray, T_base_camera_0: np.ndarray) -> np.ndarray:
+    """Where the camera should be, in the current base frame B_k, to coincide in the world
+    with the taught sampling camera pose: ``dT_B @ T_base_camera_0``."""
+    return _check_T(dT_B, "dT_B") @ _check_T(T_base_camera_0, "T_base_camera_0")
+
+
+def next_sampling_T_base_tcp(dT_B: np.ndarray, T_base_camera_0: np.ndarray, T_tcp_camera: np.ndarray) -> np.ndarray:
+    """TCP goal (in B_k) that puts the camera at :func:`next_sampling_T_base_camera`:
+    ``dT_B @ T_base_camera_0 @ inv(T_tcp_camera)``."""
+    return next_sampling_T_base_camera(dT_B, T_base_camera_0) @ inv_T(_check_T(T_tcp_camera, "T_tcp_camera"))
+
+
+def camera_offset_within(dT_C: np.ndarray, alpha: Alpha) -> bool:
+    """True when the camera offset is below alpha: translation norm <= ``alpha.translation_m``
+    AND rotation angle <= ``alpha.rotation_deg`` (both bounds inclusive)."""
+    if not isinstance(alpha, Alpha):
+        raise ValueError(f"alpha must be an Alpha, got {type(alpha).__name__}")
+    dT_C = _check_T(dT_C, "dT_C")
+    return translation_norm(dT_C) <= alpha.translation_m and rotation_angle_deg(dT_C) <= alpha.rotation_deg
+
+
+def offset_summary(dT: np.ndarray) -> dict[str, Any]:
+    """JSON-ready summary of an offset transform: ``xyzrpy`` ([x, y, z] m, [roll, pitch, yaw]
+    deg, extrinsic xyz), ``translation_m`` (norm) and ``rotation_deg`` (angle)."""
+    dT = _check_T(dT, "dT")
+    return {
+        "xyzrpy": [float(v) for v in xyzrpy_from_T(dT)],
+        "translation_m": translation_norm(dT),
+        "rotation_deg": rotation_angle_deg(dT),
+    }

@@ -1,0 +1,306 @@
+"""UR-family arm kinematics from standard DH parameters: FK and analytic IK (all branches).
+
+Frames (DESIGN.md §3): ``base`` is DH frame 0, which is the UR controller's base frame
+(the one the teach pendant reports TCP poses in); ``tcp`` is the tool flange (DH frame 6,
+UR's ``tool0``), no tool offset. Lengths in metres, joint angles in radians.
+
+Each DH link transform is ``Rz(theta_i) @ Tz(d_i) @ Tx(a_i) @ Rx(alpha_i)``.
+
+IK follows the closed form for the UR geometry (shoulder offset d4, spherical-less wrist):
+theta1 (2 branches, "shoulder left/right"), theta5 (2, "wrist up/down"), theta3
+(2, "elbow up/down"), giving up to 8 solutions. At a wrist singularity (sin(theta5) ~ 0)
+joints 4 and 6 are coaxial and only their sum matters; the solver then takes theta6 from
+a preference (0 for :meth:`URKinematics.ik`, the seed's theta6 for
+:meth:`URKinematics.ik_nearest`) so the solution set stays finite. Every returned solution
+is checked by FK against the target (position 1e-6 m, rotation 1e-6) before it is returned.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "DHParams",
+    "URKinematics",
+    "UR3E_DH",
+    "UR5E_DH",
+    "UR10E_DH",
+    "UR5E",
+    "default_ur_joint_limits",
+    "kinematics_for",
+]
+
+_TWO_PI = 2.0 * np.pi
+#: FK check tolerance on every IK solution (metres for position, Frobenius for rotation).
+_IK_POS_TOL_M = 1e-6
+_IK_ROT_TOL = 1e-6
+#: |sin(theta5)| below this is treated as a wrist singularity.
+_WRIST_SINGULAR_EPS = 1e-9
+#: Solutions closer than this (max-abs rad) are duplicates.
+_DUPLICATE_TOL_RAD = 1e-7
+
+
+@dataclass(frozen=True)
+class DHParams:
+    """Standard DH parameters of a 6-joint UR arm: ``d`` (m), ``a`` (m), ``alpha`` (rad), each (6,)."""
+
+    d: tuple[float, ...]
+    a: tuple[float, ...]
+    alpha: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        for name in ("d", "a", "alpha"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.shape != (6,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"DHParams.{name} must be 6 finite numbers, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, tuple(float(x) for x in v))
+        expected_alpha = np.array([np.pi / 2, 0, 0, np.pi / 2, -np.pi / 2, 0])
+        if not np.allclose(self.alpha, expected_alpha, atol=1e-9):
+            raise ValueError(f"DHParams.alpha {self.alpha} is not the UR-family pattern {expected_alpha.tolist()}")
+        if abs(self.a[0]) > 1e-12 or any(abs(x) > 1e-12 for x in self.a[3:]):
+            raise ValueError("DHParams.a must be zero except a2 and a3 for the UR-family IK")
+        if any(abs(x) > 1e-12 for x in self.d[1:3]):
+            raise ValueError("DHParams.d2 and d3 must be zero for the UR-family IK")
+        if abs(self.d[5]) < 1e-9 or abs(self.a[1]) < 1e-9 or abs(self.a[2]) < 1e-9:
+            raise ValueError("DHParams: a2, a3 and d6 must be non-zero")
+
+
+def _ur_dh(d1: float, a2: float, a3: float, d4: float, d5: float, d6: float) -> DHParams:
+    return DHParams(d=(d1, 0.0, 0.0, d4, d5, d6), a=(0.0, a2, a3, 0.0, 0.0, 0.0),
+                    alpha=(np.pi / 2, 0.0, 0.0, np.pi / 2, -np.pi / 2, 0.0))
+
+
+#: Universal Robots' published DH parameters (universal-robots.com, "DH parameters for
+#: calculations of kinematics and dynamics").
+UR3E_DH = _ur_dh(0.15185, -0.24355, -0.2132, 0.13105, 0.08535, 0.0921)
+UR5E_DH = _ur_dh(0.1625, -0.425, -0.3922, 0.1333, 0.0997, 0.0996)
+UR10E_DH = _ur_dh(0.1807, -0.6127, -0.57155, 0.17415, 0.11985, 0.11655)
+
+
+def default_ur_joint_limits() -> np.ndarray:
+    """(6, 2) rad: +-2 pi for every joint except the elbow (joint 3), +-pi (as ur_description)."""
+    lim = np.tile([-_TWO_PI, _TWO_PI], (6, 1)).astype(float)
+    lim[2] = [-np.pi, np.pi]
+    return lim
+
+
+def _dh_T(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
+    """``Rz(theta) Tz(d) Tx(a) Rx(alpha)``."""
+    ct, st = np.cos(theta), np.sin(theta)
+    ca, sa = np.cos(alpha), np.sin(alpha)
+    return np.array([
+        [ct, -st * ca, st * sa, a * ct],
+        [st, ct * ca, -ct * sa, a * st],
+        [0.0, sa, ca, d],
+        [0.0, 0.0, 0.0, 1.0],
+    ])
+
+
+def _dh_T_inv(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
+    T = _dh_T(theta, d, a, alpha)
+    R = T[:3, :3]
+    out = np.eye(4)
+    out[:3, :3] = R.T
+    out[:3, 3] = -R.T @ T[:3, 3]
+    return out
+
+
+def _wrap_pi(x: float) -> float:
+    return float((x + np.pi) % _TWO_PI - np.pi)
+
+
+class URKinematics:
+    """FK / analytic IK of a UR-family arm.
+
+    ``joint_limits``: (6, 2) rad, ``[min, max]`` per joint (default
+    :func:`default_ur_joint_limits`). IK solutions are expressed within these limits.
+    """
+
+    def __init__(self, dh: DHParams, joint_limits: np.ndarray | Sequence[Sequence[float]] | None = None) -> None:
+        self.dh = dh
+        lim = default_ur_joint_limits() if joint_limits is None else np.asarray(joint_limits, dtype=float)
+        if lim.shape != (6, 2) or not np.all(np.isfinite(lim)) or np.any(lim[:, 0] >= lim[:, 1]):
+            raise ValueError(f"joint_limits must be a finite (6, 2) array with min < max, got {lim!r}")
+        self.joint_limits = lim.copy()
+        self._d = np.asarray(dh.d)
+        self._a = np.asarray(dh.a)
+        self._alpha = np.asarray(dh.alpha)
+
+    # ------------------------------------------------------------------ input checks
+    @staticmethod
+    def _check_q(q: np.ndarray | Sequence[float], name: str = "q") -> np.ndarray:
+        arr = np.asarray(q, dtype=float)
+        if arr.shape != (6,):
+            raise ValueError(f"{name} must have shape (6,), got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name} must be finite, got {arr}")
+        return arr
+
+    @staticmethod
+    def _check_T(T: np.ndarray) -> np.ndarray:
+        arr = np.asarray(T, dtype=float)
+        if arr.shape != (4, 4):
+            raise ValueError(f"T_base_tcp must be 4x4, got shape {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError("T_base_tcp must be finite (contains NaN or inf)")
+        R = arr[:3, :3]
+        if (not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or abs(np.linalg.det(R) - 1.0) > 1e-6
+                or not np.allclose(arr[3], [0, 0, 0, 1], atol=1e-9)):
+            raise ValueError("T_base_tcp is not a rigid transform (rotation not orthonormal or bottom row not 0 0 0 1)")
+        return arr
+
+    # ------------------------------------------------------------------ forward
+    def fk_all(self, q: np.ndarray | Sequence[float]) -> np.ndarray:
+        """(7, 4, 4): ``T_base_frame_i`` for DH frames 0 (base, identity) .. 6 (flange)."""
+        q = self._check_q(q)
+        out = np.empty((7, 4, 4))
+        out[0] = np.eye(4)
+        for i in range(6):
+            out[i + 1] = out[i] @ _dh_T(q[i], self._d[i], self._a[i], self._alpha[i])
+        return out
+
+    def fk(self, q: np.ndarray | Sequence[float]) -> np.ndarray:
+        """``T_base_tcp`` (4x4, metres) for joints ``q`` (6,) rad; tcp = flange."""
+        return self.fk_all(q)[6]
+
+    def within_limits(self, q: np.ndarray, tol: float = 1e-9) -> bool:
+        """True when every joint of ``q`` lies within ``joint_limits`` (+- tol rad)."""
+        q = np.asarray(q, dtype=float)
+        return bool(np.all(q >= self.joint_limits[:, 0] - tol) and np.all(q <= self.joint_limits[:, 1] + tol))
+
+    # ------------------------------------------------------------------ inverse
+    def _raw_solutions(self, T: np.ndarray, theta6_pref: float) -> list[np.ndarray]:
+        """Analytic solutions in (-pi, pi], before limits; may contain duplicates."""
+        d1, d4, d5, d6 = self._d[0], self._d[3], self._d[4], self._d[5]
+        a2, a3 = self._a[1], self._a[2]
+        al = self._alpha
+        R06 = T[:3, :3]
+        p06 = T[:3, 3]
+        x6, y6, z6 = R06[:, 0], R06[:, 1], R06[:, 2]
+        # Wrist centre (frame-5 origin): its coordinate along z1 equals d4.
+        p05 = p06 - d6 * z6
+        r = float(np.hypot(p05[0], p05[1]))
+        if r < abs(d4) - 1e-12 or r < 1e-12:
+            return []  # wrist centre inside the shoulder-offset cylinder: unreachable
+        psi = float(np.arctan2(p05[1], p05[0]))
+        s = float(np.clip(d4 / r, -1.0, 1.0))
+        asn = float(np.arcsin(s))
+        theta1_cands = [psi + asn, psi + np.pi - asn]
+        sols: list[np.ndarray] = []
+        for t1 in theta1_cands:
+            s1, c1 = np.sin(t1), np.cos(t1)
+            # z1 = (s1, -c1, 0): tool z along z1 equals cos(theta5).
+            c5 = (p06[0] * s1 - p06[1] * c1 - d4) / d6
+            if abs(c5) > 1.0 + 1e-9:
+                continue
+            c5 = float(np.clip(c5, -1.0, 1.0))
+            a5 = float(np.arccos(c5))
+            for t5 in (a5, -a5):
+                s5 = np.sin(t5)
+                if abs(s5) < _WRIST_SINGULAR_EPS:
+                    t6 = theta6_pref
+                else:
+                    xz = x6[0] * s1 - x6[1] * c1  # = s5 c6
+                    yz = y6[0] * s1 - y6[1] * c1  # = -s5 s6
+                    t6 = float(np.arctan2(-yz / s5, xz / s5))
+                T01 = _dh_T(t1, d1, 0.0, al[0])
+                T45 = _dh_T(t5, d5, 0.0, al[4])
+                T56 = _dh_T(t6, d6, 0.0, al[5])
+                T14 = _dh_T_inv(t1, d1, 0.0, al[0]) @ T @ np.linalg.inv(T45 @ T56)
+                px, py = T14[0, 3], T14[1, 3]
+                c3 = (px * px + py * py - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
+                if abs(c3) > 1.0 + 1e-9:
+                    continue
+                c3 = float(np.clip(c3, -1.0, 1.0))
+                a3c = float(np.arccos(c3))
+                phi = float(np.arctan2(T14[1, 0], T14[0, 0]))  # theta2 + theta3 + theta4
+                for t3 in (a3c, -a3c):
+                    t2 = float(np.arctan2(py, px) - np.arctan2(a3 * np.sin(t3), a2 + a3 * np.cos(t3)))
+                    t4 = phi - t2 - t3
+                    sols.append(np.array([_wrap_pi(v) for v in (t1, t2, t3, t4, t5, t6)]))
+                    if a3c == 0.0:
+                        break
+                if a5 == 0.0:
+                    break
+        return sols
+
+    def _fk_unchecked(self, q: np.ndarray) -> np.ndarray:
+        T = _dh_T(q[0], self._d[0], self._a[0], self._alpha[0])
+        for i in range(1, 6):
+            T = T @ _dh_T(q[i], self._d[i], self._a[i], self._alpha[i])
+        return T
+
+    def _fk_matches(self, q: np.ndarray, T: np.ndarray) -> bool:
+        Tq = self._fk_unchecked(q)
+        return (np.linalg.norm(Tq[:3, 3] - T[:3, 3]) <= _IK_POS_TOL_M
+                and np.linalg.norm(Tq[:3, :3] - T[:3, :3]) <= _IK_ROT_TOL)
+
+    def _nearest_equivalent(self, raw: np.ndarray, reference: np.ndarray) -> np.ndarray | None:
+        """Per joint, the ``raw + 2 pi k`` within the joint limits nearest ``reference``;
+        None when some joint has no equivalent within its limits."""
+        lo, hi = self.joint_limits[:, 0], self.joint_limits[:, 1]
+        q = reference + ((raw - reference + np.pi) % _TWO_PI - np.pi)  # nearest, |q - ref| <= pi
+        tol = 1e-12
+        q = np.where(q > hi + tol, q - _TWO_PI, q)  # the next nearest lies on the other side
+        q = np.where(q < lo - tol, q + _TWO_PI, q)
+        if np.any(q > hi + tol) or np.any(q < lo - tol):
+            return None
+        return np.clip(q, lo, hi)
+
+    def _solve(self, T: np.ndarray, reference: np.ndarray, theta6_pref: float) -> list[np.ndarray]:
+        """Valid solutions, each joint the within-limits equivalent nearest ``reference``."""
+        out: list[np.ndarray] = []
+        for raw in self._raw_solutions(T, theta6_pref):
+            q = self._nearest_equivalent(raw, reference)
+            if q is None or not np.all(np.isfinite(q)) or not self._fk_matches(q, T):
+                continue
+            if any(np.max(np.abs(q - o)) < _DUPLICATE_TOL_RAD for o in out):
+                continue
+            out.append(q)
+        return out
+
+    def ik(self, T_base_tcp: np.ndarray) -> list[np.ndarray]:
+        """All analytic solutions (up to 8) for ``T_base_tcp`` that are within joint limits.
+
+        Each joint is the 2 pi-equivalent within its limits nearest zero. Unreachable or
+        out-of-limits targets give ``[]``; malformed input (not a finite rigid 4x4) raises
+        ``ValueError``. At a wrist singularity theta6 = 0 is chosen (see module doc).
+        """
+        T = self._check_T(T_base_tcp)
+        return self._solve(T, np.zeros(6), 0.0)
+
+    def joint_distance(self, q_a: np.ndarray, q_b: np.ndarray) -> float:
+        """Max-abs joint difference (rad): the metric :meth:`ik_nearest` minimises."""
+        return float(np.max(np.abs(np.asarray(q_a, dtype=float) - np.asarray(q_b, dtype=float))))
+
+    def ik_nearest(self, T_base_tcp: np.ndarray, q_seed: np.ndarray | Sequence[float]) -> np.ndarray | None:
+        """The IK solution nearest ``q_seed`` in joint space, or None when unreachable.
+
+        Every joint may take any 2 pi-equivalent within its limits; per joint the one
+        nearest the seed is used. Solutions are ranked by the max-abs joint difference
+        (the joint that would move furthest), ties broken by the L2 norm. At a wrist
+        singularity theta6 is taken from the seed.
+        """
+        T = self._check_T(T_base_tcp)
+        seed = self._check_q(q_seed, "q_seed")
+        sols = self._solve(T, seed, _wrap_pi(seed[5]))
+        if not sols:
+            return None
+        keys = [(round(self.joint_distance(s, seed), 12), float(np.linalg.norm(s - seed))) for s in sols]
+        return sols[min(range(len(sols)), key=lambda i: keys[i])].copy()
+
+
+UR5E = URKinematics(UR5E_DH)
+
+_MODELS = {"ur3e": UR3E_DH, "ur5e": UR5E_DH, "ur10e": UR10E_DH}
+
+
+def kinematics_for(model: str) -> URKinematics:
+    """Kinematics of a named arm model: ``"ur3e"``, ``"ur5e"`` or ``"ur10e"`` (case-insensitive)."""
+    key = str(model).strip().lower()
+    if key not in _MODELS:
+        raise ValueError(f"unknown arm model {model!r}; known models: {sorted(_MODELS)}")
+    return URKinematics(_MODELS[key])

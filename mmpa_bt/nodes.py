@@ -1,0 +1,303 @@
+"""Node types of the task tree and their typed parameter schemas.
+
+This module is the registry that the task file (``taskfile.py``) validates against and
+that the tree builder (``tree.py``) and the renderers draw from. It is pure: pydantic
+only, no py_trees, so ``mmpa validate`` stays fast.
+
+Every node type has a *kind*:
+
+- ``composite``: takes ``children`` (a list of at least one node); ``sequence``, ``selector``.
+- ``decorator``: takes exactly one ``child`` node; ``retry``.
+- ``leaf``: takes no children; ``navigate``, ``ipe``, ``adapt_path``, ``plan_and_execute``,
+  ``stop_arm``, ``move_named``, ``fail``.
+
+Structural keys (``children`` / ``child``) are handled by the task-file parser; the
+parameter model holds everything else. All parameter models forbid unknown keys, are
+strict (a quoted ``"120"`` is not a number, ``true`` is not an integer), reject
+``inf``/``nan`` and are frozen. Units are part of the names (``timeout_s``,
+``translation_m``, ``rotation_deg``); ``speed_scale`` is a fraction of the robot's
+joint velocity and acceleration limits.
+
+Adding a node type is one call::
+
+    register_node("wait", NodeKind.LEAF, WaitParams, describe=lambda p: f"{p.duration_s:g} s")
+"""
+
+from __future__ import annotations
+
+import keyword
+import re
+from dataclasses import dataclass
+from enum import Enum
+from typing import Annotated, Callable
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+
+class NodeKind(str, Enum):
+    """How many children a node type takes."""
+
+    COMPOSITE = "composite"  # 'children': list of >= 1 nodes
+    DECORATOR = "decorator"  # 'child': exactly one node
+    LEAF = "leaf"  # no children
+
+    @property
+    def child_key(self) -> str | None:
+        """The task-file key that holds this kind's children (None for leaves)."""
+        return {NodeKind.COMPOSITE: "children", NodeKind.DECORATOR: "child"}.get(self)
+
+
+#: Task-file keys that hold children; never parameter names.
+STRUCTURAL_KEYS: frozenset[str] = frozenset({"children", "child"})
+
+
+class NodeParams(BaseModel):
+    """Base of every node's parameter model: strict, frozen, unknown keys forbidden.
+
+    ``name`` is the node's display name in the tree and the run report (one line, at
+    most 80 characters); it defaults to the node type and need not be unique.
+    """
+
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
+
+    name: str | None = Field(default=None, min_length=1, max_length=80)
+
+    @field_validator("name")
+    @classmethod
+    def _one_line(cls, value: str | None) -> str | None:
+        if value is not None and any(ord(ch) < 32 or ord(ch) == 127 for ch in value):
+            raise ValueError("must be one line without control characters")
+        return value
+
+
+class _NamedPoseRef:
+    """Marker in field metadata: the string names a pose from the robot configuration."""
+
+    def __repr__(self) -> str:
+        return "NamedPoseRef"
+
+
+NAMED_POSE_REF = _NamedPoseRef()
+
+#: A string field that names a robot named pose (checked against the robot's poses).
+NamedPose = Annotated[str, Field(min_length=1), NAMED_POSE_REF]
+
+
+def named_pose_fields(params_model: type[BaseModel]) -> list[str]:
+    """Names of the fields of ``params_model`` declared as :data:`NamedPose`."""
+    return [
+        name
+        for name, field in params_model.model_fields.items()
+        if any(m is NAMED_POSE_REF for m in field.metadata)
+    ]
+
+
+# --------------------------------------------------------------------------- schemas
+
+
+class SequenceParams(NodeParams):
+    """``sequence``: ticks its children in order; fails at the first failure."""
+
+
+class SelectorParams(NodeParams):
+    """``selector``: ticks its children in order until one succeeds (fallback)."""
+
+
+class RetryParams(NodeParams):
+    """``retry``: reruns its child after a *retryable* failure (IPE's beta).
+
+    ``attempts`` is the total number of runs of the child (1 = no retry). A failure whose
+    reason is not retryable (``mmpa_bt.reasons.is_retryable``) ends the retry at once.
+    """
+
+    attempts: int = Field(ge=1)
+
+
+class NavigateParams(NodeParams):
+    """``navigate``: drive the mobile base to the bundle's taught parking pose."""
+
+    timeout_s: float = Field(default=120.0, gt=0)
+
+
+class AlphaParams(BaseModel):
+    """IPE convergence threshold alpha on the camera offset dT_C."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
+
+    translation_m: float = Field(default=0.002, gt=0)
+    rotation_deg: float = Field(default=0.5, gt=0)
+
+
+class IPEParams(NodeParams):
+    """``ipe``: one IPE iteration: move to the sampling pose, capture, register, update dT_B.
+
+    Succeeds when the camera offset is within ``alpha``; wrap it in ``retry`` for beta.
+    ``timeout_s`` bounds the whole iteration (motion + capture + registration).
+    """
+
+    alpha: AlphaParams = Field(default_factory=AlphaParams)
+    timeout_s: float = Field(default=60.0, gt=0)
+
+
+class AdaptPathParams(NodeParams):
+    """``adapt_path``: transform the taught TCP path by the estimated base offset dT_B."""
+
+
+class PlanAndExecuteParams(NodeParams):
+    """``plan_and_execute``: plan joint motion for the adapted path and execute it."""
+
+    speed_scale: float = Field(default=0.5, gt=0, le=1)
+    timeout_s: float = Field(default=300.0, gt=0)
+
+
+class StopArmParams(NodeParams):
+    """``stop_arm``: stop any arm motion; succeeds once the arm reports standstill."""
+
+    timeout_s: float = Field(default=5.0, gt=0)
+
+
+class MoveNamedParams(NodeParams):
+    """``move_named``: joint move to a named pose of the robot configuration (e.g. ``stow``)."""
+
+    pose: NamedPose
+    speed_scale: float = Field(default=0.5, gt=0, le=1)
+    timeout_s: float = Field(default=60.0, gt=0)
+
+
+class FailParams(NodeParams):
+    """``fail``: always fails, keeping the failure reason already on the blackboard."""
+
+
+# -------------------------------------------------------------------------- registry
+
+
+Describe = Callable[[NodeParams], str]
+
+
+@dataclass(frozen=True)
+class NodeType:
+    """A registered node type: its task-file name, kind and parameter model.
+
+    ``describe`` renders the key parameters for ``mmpa show`` (e.g. ``x5``).
+    """
+
+    name: str
+    kind: NodeKind
+    params_model: type[NodeParams]
+    describe: Describe
+
+    @property
+    def param_names(self) -> list[str]:
+        """Parameter keys the task file may use for this node (structural keys excluded)."""
+        return list(self.params_model.model_fields)
+
+    def describe_params(self, params: NodeParams) -> str:
+        return self.describe(params)
+
+
+NODE_TYPES: dict[str, NodeType] = {}
+
+_NODE_NAME_RE = re.compile(r"^[a-z][a-z0-9_]*$")
+
+
+def _fmt_num(value: float) -> str:
+    return f"{value:g}"
+
+
+def describe_default(params: NodeParams) -> str:
+    """``key value`` for every parameter that differs from its default (name excluded)."""
+    parts = []
+    for field_name, field in type(params).model_fields.items():
+        if field_name == "name":
+            continue
+        value = getattr(params, field_name)
+        if field.is_required() or value != field.get_default(call_default_factory=True):
+            parts.append(f"{field_name} {value}")
+    return ", ".join(parts)
+
+
+def register_node(
+    name: str,
+    kind: NodeKind | str,
+    params_model: type[NodeParams],
+    *,
+    describe: Describe | None = None,
+    replace: bool = False,
+) -> NodeType:
+    """Register a node type under ``name`` (lower_snake_case) and return it.
+
+    Raises ValueError for a bad name, a duplicate (unless ``replace``), a parameter
+    model that does not derive from :class:`NodeParams`, or one that uses a structural
+    key (``children``/``child``) as a parameter.
+    """
+    if not _NODE_NAME_RE.match(name) or keyword.iskeyword(name):
+        raise ValueError(f"node type name {name!r} must be lower_snake_case")
+    if name in NODE_TYPES and not replace:
+        raise ValueError(f"node type {name!r} is already registered")
+    if not (isinstance(params_model, type) and issubclass(params_model, NodeParams)):
+        raise ValueError(f"params model of {name!r} must derive from NodeParams")
+    clash = STRUCTURAL_KEYS & set(params_model.model_fields)
+    if clash:
+        raise ValueError(f"params model of {name!r} uses structural key(s) {sorted(clash)}")
+    node_type = NodeType(name, NodeKind(kind), params_model, describe or describe_default)
+    NODE_TYPES[name] = node_type
+    return node_type
+
+
+def get_node_type(name: str) -> NodeType:
+    """The registered node type ``name``; KeyError if unknown."""
+    return NODE_TYPES[name]
+
+
+# ------------------------------------------------------------------ describers
+
+
+def _describe_retry(p: NodeParams) -> str:
+    assert isinstance(p, RetryParams)
+    return f"x{p.attempts}"
+
+
+def _describe_navigate(p: NodeParams) -> str:
+    assert isinstance(p, NavigateParams)
+    return f"timeout {_fmt_num(p.timeout_s)} s"
+
+
+def _describe_ipe(p: NodeParams) -> str:
+    assert isinstance(p, IPEParams)
+    return (
+        f"alpha {p.alpha.translation_m * 1000:.1f} mm / {_fmt_num(p.alpha.rotation_deg)} deg, "
+        f"timeout {_fmt_num(p.timeout_s)} s"
+    )
+
+
+def _describe_plan_and_execute(p: NodeParams) -> str:
+    assert isinstance(p, PlanAndExecuteParams)
+    return f"speed {_fmt_num(p.speed_scale)}, timeout {_fmt_num(p.timeout_s)} s"
+
+
+def _describe_stop_arm(p: NodeParams) -> str:
+    assert isinstance(p, StopArmParams)
+    return f"timeout {_fmt_num(p.timeout_s)} s"
+
+
+def _describe_move_named(p: NodeParams) -> str:
+    assert isinstance(p, MoveNamedParams)
+    return f"pose {p.pose}, speed {_fmt_num(p.speed_scale)}, timeout {_fmt_num(p.timeout_s)} s"
+
+
+def _describe_nothing(p: NodeParams) -> str:
+    return ""
+
+
+register_node("sequence", NodeKind.COMPOSITE, SequenceParams, describe=_describe_nothing)
+register_node("selector", NodeKind.COMPOSITE, SelectorParams, describe=_describe_nothing)
+register_node("retry", NodeKind.DECORATOR, RetryParams, describe=_describe_retry)
+register_node("navigate", NodeKind.LEAF, NavigateParams, describe=_describe_navigate)
+register_node("ipe", NodeKind.LEAF, IPEParams, describe=_describe_ipe)
+register_node("adapt_path", NodeKind.LEAF, AdaptPathParams, describe=_describe_nothing)
+register_node(
+    "plan_and_execute", NodeKind.LEAF, PlanAndExecuteParams, describe=_describe_plan_and_execute
+)
+register_node("stop_arm", NodeKind.LEAF, StopArmParams, describe=_describe_stop_arm)
+register_node("move_named", NodeKind.LEAF, MoveNamedParams, describe=_describe_move_named)
+register_node("fail", NodeKind.LEAF, FailParams, describe=_describe_nothing)

@@ -1,0 +1,298 @@
+"""Path -> joint trajectory with limits, continuity and timing, or a reason why not.
+
+Frames and units: path poses are ``T_base_tcp`` in the current arm-base frame (metres),
+joints in radians, times in seconds from the start of the motion.
+
+``speed_scale`` (0, 1] works like a robot's speed slider: 1.0 is the taught speed, 0.5 half
+of it. It scales the taught timing (``t_new = t_taught / speed_scale``) and the velocity
+caps (``velocity * speed_scale``) and acceleration caps (``acceleration * speed_scale**2``)
+alike, so a plan at scale s is exactly the plan at 1.0 slowed down by 1/s, and always
+within ``JointLimits`` (which are the full-speed caps).
+
+Expected failures (a sample out of reach, a branch flip) are returned as a
+``PlanResult`` with ``ok=False`` and ``Reason.PATH_UNREACHABLE``; malformed inputs raise
+``ValueError``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mmpa_bt.geometry import xyzrpy_from_T
+from mmpa_bt.kinematics import URKinematics, default_ur_joint_limits
+from mmpa_bt.path import TaughtPath
+from mmpa_bt.reasons import Reason
+
+__all__ = ["JointLimits", "PlanResult", "plan_path", "plan_transfer", "QUINTIC_PEAK_VELOCITY", "QUINTIC_PEAK_ACCELERATION"]
+
+#: Tolerance of the FK check on every planned sample (m).
+FK_POSITION_TOL_M = 1e-6
+#: ... and on its rotation (Frobenius norm of the rotation difference).
+FK_ROTATION_TOL = 1e-6
+#: Peak of ds/dtau and d2s/dtau2 for the quintic s = 10 tau^3 - 15 tau^4 + 6 tau^5.
+QUINTIC_PEAK_VELOCITY = 1.875
+QUINTIC_PEAK_ACCELERATION = 10.0 / np.sqrt(3.0)
+#: Local acceleration-stretch passes before falling back to one uniform stretch.
+_MAX_ACCEL_PASSES = 200
+#: Margin so that stretched segments sit strictly inside the caps despite round-off.
+_MARGIN = 1.0 + 1e-9
+
+
+def _as_vec6(v: np.ndarray | Sequence[float], name: str) -> np.ndarray:
+    arr = np.asarray(v, dtype=float)
+    if arr.shape != (6,):
+        raise ValueError(f"{name} must have shape (6,), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {arr}")
+    return arr
+
+
+def _check_speed_scale(speed_scale: float) -> float:
+    if isinstance(speed_scale, bool) or not isinstance(speed_scale, (int, float)):
+        raise ValueError(f"speed_scale must be a number in (0, 1], got {speed_scale!r}")
+    s = float(speed_scale)
+    if not np.isfinite(s) or not (0.0 < s <= 1.0):
+        raise ValueError(f"speed_scale must be in (0, 1], got {speed_scale!r}")
+    return s
+
+
+@dataclass
+class JointLimits:
+    """Joint limits: ``position`` (6, 2) rad [min, max], ``velocity`` (6,) rad/s,
+    ``acceleration`` (6,) rad/s^2 (full-speed caps, all > 0)."""
+
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.position = np.asarray(self.position, dtype=float)
+        self.velocity = np.asarray(self.velocity, dtype=float)
+        self.acceleration = np.asarray(self.acceleration, dtype=float)
+        if self.position.shape != (6, 2) or not np.all(np.isfinite(self.position)):
+            raise ValueError(f"JointLimits.position must be a finite (6, 2) array, got shape {self.position.shape}")
+        if np.any(self.position[:, 0] >= self.position[:, 1]):
+            raise ValueError("JointLimits.position: every min must be below its max")
+        for name in ("velocity", "acceleration"):
+            v = getattr(self, name)
+            if v.shape != (6,) or not np.all(np.isfinite(v)) or np.any(v <= 0):
+                raise ValueError(f"JointLimits.{name} must be 6 finite numbers > 0, got {v}")
+
+    @classmethod
+    def ur5e(cls) -> JointLimits:
+        """UR5e: positions +-2 pi (elbow +-pi, as ur_description); velocity pi rad/s on every
+        joint (180 deg/s, UR5e datasheet); acceleration 4 rad/s^2 on every joint (UR does not
+        publish joint acceleration limits; 4 rad/s^2 is a conservative value below the
+        controller's default moveJ acceleration range, chosen for this project)."""
+        return cls(position=default_ur_joint_limits(), velocity=np.full(6, np.pi), acceleration=np.full(6, 4.0))
+
+    def contains(self, q: np.ndarray, tol: float = 1e-9) -> bool:
+        """True when joints ``q`` (6,) lie within ``position`` (+- tol rad)."""
+        q = np.asarray(q, dtype=float)
+        return bool(np.all(q >= self.position[:, 0] - tol) and np.all(q <= self.position[:, 1] + tol))
+
+
+@dataclass
+class PlanResult:
+    """A timed joint trajectory, or why there is none.
+
+    ``q`` (N, 6) rad and ``t`` (N,) s from the start (``t[0] == 0``); both empty when
+    ``ok`` is False. ``failed_index`` is the path sample that could not be planned.
+    """
+
+    ok: bool
+    reason: Reason | None
+    message: str
+    q: np.ndarray = field(default_factory=lambda: np.empty((0, 6)))
+    t: np.ndarray = field(default_factory=lambda: np.empty(0))
+    failed_index: int | None = None
+
+    @property
+    def duration_s(self) -> float:
+        """Duration (s) of the trajectory; 0 for a failed or single-sample plan."""
+        return float(self.t[-1]) if self.ok and len(self.t) else 0.0
+
+
+def _fail(message: str, failed_index: int | None = None) -> PlanResult:
+    return PlanResult(ok=False, reason=Reason.PATH_UNREACHABLE, message=message, failed_index=failed_index)
+
+
+def _pose_text(T: np.ndarray) -> str:
+    v = xyzrpy_from_T(T)
+    return (f"[x y z] = [{v[0]:.4f} {v[1]:.4f} {v[2]:.4f}] m, "
+            f"[roll pitch yaw] = [{v[3]:.2f} {v[4]:.2f} {v[5]:.2f}] deg")
+
+
+def _limited_kinematics(kin: URKinematics, limits: JointLimits) -> URKinematics:
+    """``kin`` with its joint limits intersected with ``limits.position``."""
+    lo = np.maximum(kin.joint_limits[:, 0], limits.position[:, 0])
+    hi = np.minimum(kin.joint_limits[:, 1], limits.position[:, 1])
+    if np.any(lo >= hi):
+        raise ValueError("the kinematics' joint limits and JointLimits.position do not overlap")
+    if np.array_equal(lo, kin.joint_limits[:, 0]) and np.array_equal(hi, kin.joint_limits[:, 1]):
+        return kin
+    return URKinematics(kin.dh, joint_limits=np.column_stack([lo, hi]))
+
+
+def _stretch_for_acceleration(dq: np.ndarray, dt: np.ndarray, acc_cap: np.ndarray) -> np.ndarray:
+    """Lengthen segment durations ``dt`` (M,) so that the discrete accelerations stay within
+    ``acc_cap``. Segment velocities ``v_i = dq_i / dt_i`` live at segment midpoints; the arm is
+    at rest before the first and after the last sample, reached over half a segment."""
+    dt = dt.copy()
+    m = len(dt)
+    if m == 0:
+        return dt
+
+    def accelerations(dt_: np.ndarray) -> np.ndarray:
+        v = dq / dt_[:, None]  # (M, 6)
+        v_ext = np.vstack([np.zeros((1, 6)), v, np.zeros((1, 6))])
+        dt_ext = np.concatenate([[0.0], dt_, [0.0]])
+        span = 0.5 * (dt_ext[:-1] + dt_ext[1:])  # (M+1,) time between consecutive midpoints
+        return (v_ext[1:] - v_ext[:-1]) / span[:, None]  # (M+1, 6) at samples 0..M
+
+    for _ in range(_MAX_ACCEL_PASSES):
+        ratio = np.max(np.abs(accelerations(dt)) / acc_cap, axis=1)  # (M+1,)
+        bad = np.nonzero(ratio > 1.0)[0]
+        if bad.size == 0:
+            return dt
+        factor = np.ones(m)
+        for i in bad:  # sample i joins segments i-1 and i (0-based segment index)
+            f = np.sqrt(ratio[i]) * _MARGIN
+            if i - 1 >= 0:
+                factor[i - 1] = max(factor[i - 1], f)
+            if i < m:
+                factor[i] = max(factor[i], f)
+        dt = dt * factor
+    # Fallback: one uniform stretch scales every acceleration by 1/f^2, so this always works.
+    ratio = float(np.max(np.abs(accelerations(dt)) / acc_cap))
+    if ratio > 1.0:
+        dt = dt * (np.sqrt(ratio) * _MARGIN)
+    return dt
+
+
+def plan_path(
+    path: TaughtPath,
+    q_start: np.ndarray | Sequence[float],
+    kin: URKinematics,
+    limits: JointLimits,
+    speed_scale: float,
+    max_joint_step_rad: float = 0.35,
+) -> PlanResult:
+    """Joint trajectory through every pose of ``path`` (``T_base_tcp`` in the current base).
+
+    Each sample is solved with ``kin.ik_nearest`` seeded by the previous solution (the first
+    by ``q_start``), within the intersection of ``kin.joint_limits`` and ``limits.position``.
+    A sample without a solution, or a jump above ``max_joint_step_rad`` on any joint between
+    consecutive samples (branch flip, passing a singularity, wrapping at a joint limit), gives
+    ``PATH_UNREACHABLE`` with ``failed_index``. Timing: taught times / ``speed_scale``, each
+    segment lengthened where a joint would exceed its velocity cap, then where the discrete
+    acceleration would exceed its cap (see module docstring for the scaling of the caps).
+    The trajectory starts at the first path sample; the caller moves there first
+    (:func:`plan_transfer`).
+    """
+    if not isinstance(path, TaughtPath):
+        raise ValueError(f"path must be a TaughtPath, got {type(path).__name__}")
+    if len(path) == 0:
+        raise ValueError("path has no samples")
+    if not np.all(np.isfinite(path.T_base_tcp)) or not np.all(np.isfinite(path.t)):
+        raise ValueError("path contains NaN or inf")
+    q_seed = _as_vec6(q_start, "q_start")
+    if not isinstance(limits, JointLimits):
+        raise ValueError(f"limits must be JointLimits, got {type(limits).__name__}")
+    s = _check_speed_scale(speed_scale)
+    if not np.isfinite(max_joint_step_rad) or max_joint_step_rad <= 0:
+        raise ValueError(f"max_joint_step_rad must be > 0, got {max_joint_step_rad!r}")
+    solver = _limited_kinematics(kin, limits)
+
+    n = len(path)
+    q = np.empty((n, 6))
+    for i in range(n):
+        T = path.T_base_tcp[i]
+        try:
+            qi = solver.ik_nearest(T, q_seed)
+        except ValueError as exc:
+            raise ValueError(f"path sample {i}: {exc}") from exc
+        if qi is None:
+            return _fail(f"path sample {i} of {n} is out of reach within the joint limits: {_pose_text(T)}", i)
+        T_check = solver.fk(qi)
+        pos_err = float(np.linalg.norm(T_check[:3, 3] - T[:3, 3]))
+        rot_err = float(np.linalg.norm(T_check[:3, :3] - T[:3, :3]))
+        if pos_err > FK_POSITION_TOL_M or rot_err > FK_ROTATION_TOL:
+            return _fail(f"path sample {i}: IK solution misses the pose by {pos_err:.2e} m / {rot_err:.2e}: "
+                         f"{_pose_text(T)}", i)
+        if i > 0:
+            step = np.abs(qi - q[i - 1])
+            j = int(np.argmax(step))
+            if step[j] > max_joint_step_rad:
+                return _fail(
+                    f"path sample {i} of {n}: joint {j + 1} would jump {step[j]:.3f} rad "
+                    f"(> {max_joint_step_rad:.3f}) from sample {i - 1} (branch flip, singularity or joint "
+                    f"limit): {_pose_text(T)}", i)
+        q[i] = qi
+        q_seed = qi
+
+    if n == 1:
+        return PlanResult(ok=True, reason=None, message="single-sample path", q=q, t=np.zeros(1))
+    vel_cap = limits.velocity * s
+    acc_cap = limits.acceleration * s * s
+    dq = np.diff(q, axis=0)
+    dt = np.diff(path.t) / s
+    dt_vel = np.max(np.abs(dq) / vel_cap, axis=1) * _MARGIN
+    n_vel = int(np.count_nonzero(dt_vel > dt))
+    dt = np.maximum(dt, dt_vel)
+    dt_acc = _stretch_for_acceleration(dq, dt, acc_cap)
+    n_acc = int(np.count_nonzero(dt_acc > dt))
+    t = np.concatenate([[0.0], np.cumsum(dt_acc)])
+    taught = (path.t[-1] - path.t[0]) / s
+    return PlanResult(ok=True, reason=None,
+                      message=(f"{n} samples, {t[-1]:.2f} s (taught {taught:.2f} s at speed_scale {s:g}); "
+                               f"{n_vel} segments slowed for velocity, {n_acc} for acceleration"),
+                      q=q, t=t)
+
+
+def plan_transfer(
+    q_from: np.ndarray | Sequence[float],
+    q_to: np.ndarray | Sequence[float],
+    limits: JointLimits,
+    speed_scale: float,
+    dt: float = 0.02,
+) -> PlanResult:
+    """Joint-space move ``q_from`` -> ``q_to``: all joints on one straight joint-space line with
+    the quintic time scaling ``s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5`` (zero velocity and
+    acceleration at both ends), minimum duration under the (speed-scaled) velocity and
+    acceleration caps. Sampled every ``dt`` s, the last sample exactly ``q_to`` at the end.
+    ``q_from == q_to`` gives a one-sample plan. ``q_to`` outside ``limits.position`` gives
+    ``PATH_UNREACHABLE``.
+    """
+    q0 = _as_vec6(q_from, "q_from")
+    q1 = _as_vec6(q_to, "q_to")
+    if not isinstance(limits, JointLimits):
+        raise ValueError(f"limits must be JointLimits, got {type(limits).__name__}")
+    s = _check_speed_scale(speed_scale)
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not np.isfinite(dt) or dt <= 0:
+        raise ValueError(f"dt must be a number > 0, got {dt!r}")
+    if not limits.contains(q1):
+        j = int(np.argmax(np.maximum(limits.position[:, 0] - q1, q1 - limits.position[:, 1])))
+        return _fail(f"transfer goal joint {j + 1} = {q1[j]:.4f} rad is outside its limits "
+                     f"[{limits.position[j, 0]:.4f}, {limits.position[j, 1]:.4f}]")
+    D = q1 - q0
+    if np.max(np.abs(D)) == 0.0:
+        return PlanResult(ok=True, reason=None, message="already at the goal", q=q1[None, :].copy(), t=np.zeros(1))
+    vel_cap = limits.velocity * s
+    acc_cap = limits.acceleration * s * s
+    absD = np.abs(D)
+    T = float(max(np.max(QUINTIC_PEAK_VELOCITY * absD / vel_cap),
+                  np.max(np.sqrt(QUINTIC_PEAK_ACCELERATION * absD / acc_cap)))) * _MARGIN
+    t = np.arange(0.0, T, float(dt))
+    if T - t[-1] < 1e-9:
+        t = t[:-1]
+    t = np.concatenate([t, [T]])
+    tau = t / T
+    sv = tau ** 3 * (10.0 - 15.0 * tau + 6.0 * tau * tau)
+    q = q0[None, :] + sv[:, None] * D[None, :]
+    q[0] = q0
+    q[-1] = q1
+    return PlanResult(ok=True, reason=None, message=f"joint move of {np.max(absD):.3f} rad in {T:.2f} s", q=q, t=t)
