@@ -1,0 +1,68 @@
+"""What every behaviour is given: the robot clients, the nominal models and the taught task.
+
+Frames: ``T_tcp_camera`` is the hand-eye (camera optical frame in the TCP frame) that the
+software believes *now* (from the robot configuration); the bundle carries the one used
+at teaching. ``named_poses`` are joint vectors in radians. ``clock`` returns seconds
+(monotonic); tests inject a fake clock to drive timeouts without waiting.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Callable
+
+import numpy as np
+
+from drivers.clients import ArmClient, BaseClient, CameraClient
+
+if TYPE_CHECKING:  # heavy or not-needed-at-import modules
+    from mmpa_bt.bundle import Bundle
+    from mmpa_bt.kinematics import URKinematics
+    from mmpa_bt.planning import JointLimits
+    from mmpa_bt.registration import RegistrationConfig, RegistrationResult
+
+#: ``register(source, target, init_T_target_source=None, config=None) -> RegistrationResult``
+RegisterFn = Callable[..., "RegistrationResult"]
+#: Progress sink: receives one JSON-able dict per notable event (``{"type": ..., ...}``).
+EventSink = Callable[[dict], None]
+
+
+@dataclass
+class RobotContext:
+    """Shared, read-only inputs of the behaviours of one run.
+
+    ``register_fn`` defaults to :func:`mmpa_bt.registration.register` (imported when first
+    used, so building a tree does not load open3d); tests inject a fake.
+    """
+
+    arm: ArmClient
+    camera: CameraClient
+    base: BaseClient
+    kinematics: "URKinematics"
+    bundle: "Bundle"
+    T_tcp_camera: np.ndarray
+    named_poses: dict[str, np.ndarray]
+    limits: "JointLimits"
+    registration_config: "RegistrationConfig | None" = None
+    on_event: EventSink | None = None
+    register_fn: RegisterFn | None = None
+    clock: Callable[[], float] = field(default=time.monotonic)
+
+    def __post_init__(self) -> None:
+        self.T_tcp_camera = np.asarray(self.T_tcp_camera, dtype=float)
+        if self.T_tcp_camera.shape != (4, 4):
+            raise ValueError(f"T_tcp_camera: expected a 4x4 transform, got shape {self.T_tcp_camera.shape}")
+        self.named_poses = {name: np.asarray(q, dtype=float).reshape(6) for name, q in self.named_poses.items()}
+
+    def register(self, source: Any, target: Any, config: "RegistrationConfig | None" = None) -> "RegistrationResult":
+        """Register ``source`` (current capture, camera k) against ``target`` (reference, camera 0)."""
+        fn = self.register_fn
+        if fn is None:
+            from mmpa_bt.registration import register as fn
+        return fn(source=source, target=target, config=config)
+
+    def emit(self, event: dict) -> None:
+        """Send one progress event to ``on_event`` (no-op when there is no sink)."""
+        if self.on_event is not None:
+            self.on_event(event)
