@@ -275,6 +275,7 @@ def save_bundle(bundle: Bundle, bundle_dir: str | os.PathLike[str]) -> Path:
     if not bundle.reference.has_points():
         raise ValueError("bundle reference cloud is empty")
     tmp = Path(tempfile.mkdtemp(prefix=f".{bundle_dir.name}.tmp-", dir=bundle_dir.parent))
+    os.chmod(tmp, 0o755)
     try:
         ref_path = tmp / REFERENCE
         if not o3d.io.write_point_cloud(str(ref_path), bundle.reference, write_ascii=False):

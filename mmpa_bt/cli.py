@@ -224,8 +224,8 @@ def sim(world: Optional[Path] = typer.Option(None, "--world", help="world config
     w = SimWorld(wcfg)
     _install_sigint_as_keyboard_interrupt()
     with open_session(bus_cfg) as session, serve_drivers(
-            session, wcfg.robot_id, arm=SimArm(w), camera=SimCamera(w), base=SimBase(w),
-            extra={"sim/truth": lambda req: w.truth(**req)}):
+            session, wcfg.robot_id, arm=SimArm(w), base=SimBase(w),
+            extra={"sim/truth": lambda req: w.truth(**req)}), serve_drivers(session, wcfg.robot_id, camera=SimCamera(w)):
         print(f"simulated robot {wcfg.robot_id!r} served on {listen}; Ctrl-C to stop")
         try:
             threading.Event().wait()

@@ -100,9 +100,11 @@ def connect_robot(cfg: RobotConfig, sim: SimOptions | None = None) -> Iterator[R
             from drivers.sim.camera import SimCamera
 
             server, session = stack.enter_context(open_loopback_pair())
+            # the camera is served on its own so that a render never holds up arm calls
             stack.enter_context(serve_drivers(
-                server, cfg.robot_id, arm=SimArm(world), camera=SimCamera(world), base=SimBase(world),
+                server, cfg.robot_id, arm=SimArm(world), base=SimBase(world),
                 extra={"sim/truth": lambda req: world.truth(**req)}))
+            stack.enter_context(serve_drivers(server, cfg.robot_id, camera=SimCamera(world)))
         else:
             if cfg.bus.config is None:
                 raise ValueError(f"{cfg.source}: bus.config: a real robot needs a zenoh config file")

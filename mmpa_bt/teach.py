@@ -93,7 +93,7 @@ def _move_to(conn: RobotConnection, q_goal: np.ndarray, limits, speed_scale: flo
 
 
 def teach_scripted(task: str, out_dir: Path, cfg: RobotConfig, conn: RobotConnection, *,
-                   demo: str = "valve", rate_hz: float = 20.0, reference_voxel_m: float = 0.002,
+                   demo: str = "valve", rate_hz: float = 20.0, reference_voxel_m: float = 0.003,
                    printer: ProgressPrinter | None = None) -> TeachResult:
     """Teach ``task`` in the simulated world behind ``conn``; write ``out_dir/<task>.yaml``
     and ``out_dir/<task>.bundle``."""
