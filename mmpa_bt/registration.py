@@ -112,7 +112,16 @@ class RegistrationConfig(BaseModel):
     relative_rmse: float = Field(1e-6, gt=0)
     colored: bool = Field(True, description="False -> point-to-plane ICP (also used when a cloud has no colour)")
     # verdict
-    min_fitness: float = Field(0.3, ge=0, le=1, description="final fitness below this -> converged False")
+    min_fitness: float = Field(
+        0.3, ge=0, le=1,
+        description="overlap below this -> converged False; overlap is the larger of the source-side "
+                    "fitness and the target coverage, so a wide view that contains the taught scene passes")
+    min_color_coverage: float = Field(
+        0.2, ge=0, le=1,
+        description="coloured clouds: fraction of target points with a source point within the finest "
+                    "correspondence distance AND a colour within color_tolerance; below -> converged False "
+                    "(a plane of another colour, e.g. the floor, slid onto the scene)")
+    color_tolerance: float = Field(0.15, gt=0, description="RGB distance (colours in [0, 1]) of a colour match")
     compute_information: bool = True
     seed: int = 0
 
@@ -145,6 +154,9 @@ class RegistrationResult:
     False. ``seconds`` is the total wall time, ``stages`` the seconds per stage.
     ``information`` is the 6x6 information matrix at the finest scale (or None).
     ``used_global`` says whether FGR produced the coarse estimate that ICP started from.
+    ``target_coverage`` is the fraction of finest-scale target points with a source point
+    within the finest correspondence distance; ``color_coverage`` the fraction that also
+    agree in colour (None for colourless registration).
     """
 
     T_target_source: np.ndarray | None
@@ -157,6 +169,8 @@ class RegistrationResult:
     information: np.ndarray | None = None
     used_global: bool = False
     colored: bool = False
+    target_coverage: float = 0.0
+    color_coverage: float | None = None
 
 
 # --------------------------------------------------------------------------- inputs
@@ -365,8 +379,34 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
             fine_src, fine_tgt, fine_dist, T), dtype=float)
     stages["icp"] = time.perf_counter() - t0
 
+    coverage, color_coverage = _target_coverage(fine_src, fine_tgt, fine_dist, T, colored, cfg.color_tolerance)
+
     failure = None
-    if fitness < cfg.min_fitness:
-        failure = (f"low fitness {fitness:.3f} < min_fitness {cfg.min_fitness:.3f} "
-                   f"(inlier rmse {rmse * 1000:.1f} mm within {fine_dist * 1000:.1f} mm)")
-    return result(T, failure, fitness, rmse, information=information, used_global=used_global, colored=colored)
+    overlap = max(fitness, coverage)
+    if overlap < cfg.min_fitness:
+        failure = (f"low overlap: fitness {fitness:.3f} and target coverage {coverage:.3f} < min_fitness "
+                   f"{cfg.min_fitness:.3f} (inlier rmse {rmse * 1000:.1f} mm within {fine_dist * 1000:.1f} mm)")
+    elif color_coverage is not None and color_coverage < cfg.min_color_coverage:
+        failure = (f"colours disagree: only {color_coverage:.3f} of the target matches in colour "
+                   f"(< min_color_coverage {cfg.min_color_coverage:.3f}; geometric coverage {coverage:.3f})")
+    return result(T, failure, fitness, rmse, information=information, used_global=used_global, colored=colored,
+                  target_coverage=coverage, color_coverage=color_coverage)
+
+
+def _target_coverage(src: Any, tgt: Any, distance_m: float, T_target_source: np.ndarray, colored: bool,
+                     color_tolerance: float) -> tuple[float, float | None]:
+    """Fraction of target points with a transformed source point within ``distance_m``,
+    and (coloured) the fraction whose nearest such point also matches in colour."""
+    from scipy.spatial import cKDTree
+
+    src_pts = np.asarray(src.points) @ T_target_source[:3, :3].T + T_target_source[:3, 3]
+    tgt_pts = np.asarray(tgt.points)
+    if len(src_pts) == 0 or len(tgt_pts) == 0:
+        return 0.0, (0.0 if colored else None)
+    dist, idx = cKDTree(src_pts).query(tgt_pts, k=1, distance_upper_bound=distance_m)
+    near = np.isfinite(dist)
+    coverage = float(near.mean())
+    if not colored:
+        return coverage, None
+    dc = np.linalg.norm(np.asarray(tgt.colors)[near] - np.asarray(src.colors)[idx[near]], axis=1)
+    return coverage, float(np.count_nonzero(dc < color_tolerance) / len(tgt_pts))

@@ -279,16 +279,15 @@ def test_uniform_floor_against_workbench_is_not_a_confident_success(workbench):
     floor = _render(floor_only, T_map_cam, DEMO_K, rng, texture=_uniform_grey)
     _, target, _ = workbench
     result = register(floor, target, config=RegistrationConfig(frame_stride=2))
-    assert not (result.converged and result.fitness > 0.8), (result.fitness, result.failure)
-    if not result.converged:
-        assert result.failure
+    assert not result.converged, (result.fitness, result.target_coverage, result.color_coverage)
+    assert "overlap" in result.failure or "colours disagree" in result.failure
 
 
 def test_low_fitness_keeps_estimate_but_is_not_converged(workbench):
     source, target, T_gt = workbench
     result = register(source, target, config=RegistrationConfig(frame_stride=2, min_fitness=0.99))
     assert not result.converged
-    assert result.failure.startswith("low fitness")
+    assert result.failure.startswith("low overlap")
     assert result.T_target_source is not None  # kept for diagnosis
     _assert_accurate(result, T_gt, t_tol_m=0.003, rot_tol_deg=0.2)
 

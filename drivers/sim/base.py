@@ -1,0 +1,75 @@
+"""The simulated mobile base driver (BaseClient) on a SimWorld.
+
+A navigation takes ``base.navigation_duration_s`` simulated seconds (the pose moves
+linearly / by slerp from start to end) and ends with the base parked at
+``goal @ T_from_xyzrpy(error)``: ``error`` = [x, y, z, roll, pitch, yaw] (m, deg) drawn
+per navigation from the configured distribution with the world's seeded RNG, or the
+fixed override. The drawn and the actual error are in ``world.truth()``.
+
+Localisation is perfect in the sim: ``get_pose()`` returns the TRUE ``T_map_mobile``
+(the parking error shows up as the difference between goal and pose, which is what
+a real, well-localised base reports too; the arm-base offset IPE estimates is the
+same whether or not the pose is known).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from drivers.clients import DriverError, MotionStatus
+from drivers.sim.world import SimWorld
+from mmpa_bt.geometry import is_rigid
+
+__all__ = ["SimBase"]
+
+_NAV_FAILED = "NAV_FAILED"
+
+
+class SimBase:
+    """BaseClient of the simulated world."""
+
+    def __init__(self, world: SimWorld):
+        self._world = world
+
+    def is_alive(self) -> bool:
+        return True
+
+    def navigate(self, T_map_mobile: np.ndarray) -> str:
+        """Start navigating to ``T_map_mobile`` (4x4 goal in the map); returns the navigation id.
+
+        Refused with ``DriverError("NAV_FAILED", ...)`` for a non-rigid goal, while another
+        navigation runs ("busy") and while the arm moves.
+        """
+        try:
+            goal = np.asarray(T_map_mobile, dtype=float)
+        except (TypeError, ValueError):
+            raise DriverError(_NAV_FAILED, "goal is not a 4x4 numeric array") from None
+        if not is_rigid(goal, tol=1e-5):
+            raise DriverError(_NAV_FAILED, "goal T_map_mobile is not a finite rigid 4x4 transform")
+        w = self._world
+        with w.lock:
+            if w.base_moving():
+                raise DriverError(_NAV_FAILED, "busy: a navigation is running")
+            if w.arm_moving():
+                raise DriverError(_NAV_FAILED, "the arm is moving")
+            return w.start_navigation(goal, w.draw_parking_error())
+
+    def navigation_status(self, nav_id: str) -> MotionStatus:
+        w = self._world
+        with w.lock:
+            n = w.navigation(nav_id)
+            if n is None:
+                raise DriverError(_NAV_FAILED, f"unknown navigation id {nav_id!r}")
+            return MotionStatus(id=n.id, state=n.state, progress=n.progress(w.sim_time() - n.t_start))
+
+    def cancel(self, nav_id: str) -> None:
+        """Stop the base where it is if ``nav_id`` runs (state STOPPED); no-op once it has ended."""
+        w = self._world
+        with w.lock:
+            if w.navigation(nav_id) is None:
+                raise DriverError(_NAV_FAILED, f"unknown navigation id {nav_id!r}")
+            w.cancel_navigation(nav_id)
+
+    def get_pose(self) -> np.ndarray:
+        """The TRUE ``T_map_mobile`` (the sim localises perfectly)."""
+        return self._world.T_map_mobile()

@@ -1,0 +1,408 @@
+"""One simulated world shared by the sim base, arm and camera: the TRUE state and the sim clock.
+
+Frames (DESIGN.md §3): ``T_map_mobile`` (mobile base in the map), ``T_mobile_base``
+(arm base on the mobile base, true mounting), ``T_base_tcp = fk(q)``, ``T_tcp_camera``
+(TRUE hand-eye; a robot config may believe another). Metres, radians; parking errors
+``[x, y, z, roll, pitch, yaw]`` in metres and degrees.
+
+Sim clock: ``sim_time() = (wall time since start) * speedup`` (simulated seconds).
+Motions and navigations are evaluated lazily from the clock: every query first
+advances the world (finishing what is due), so no thread is needed and the state is
+consistent for every caller. All public methods take the world's lock (re-entrant):
+the bus queryables call in from other threads.
+
+The arm and the base do not move at the same time: a navigation is refused while the
+arm moves and an arm motion while the base navigates (so each recorded TCP waypoint
+has one well-defined arm-base pose).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from drivers.clients import MotionState
+from drivers.sim.config import WorldConfig
+from mmpa_bt.geometry import T_from_xyzrpy, inv_T, make_T, xyzrpy_from_T
+from mmpa_bt.kinematics import kinematics_for
+
+if TYPE_CHECKING:
+    from drivers.sim.scene import Scene
+
+__all__ = ["JointMotion", "Navigation", "SimWorld"]
+
+
+@dataclass
+class JointMotion:
+    """A timed joint-space motion: linear interpolation through ``(t, q)`` knots (sim seconds
+    relative to ``t_start``). ``n_prefix`` knots (0 or 1) were prepended for the move from
+    the start joints to the first waypoint."""
+
+    id: str
+    t_start: float
+    t_knots: np.ndarray          # (M,) relative sim s, starts at 0
+    q_knots: np.ndarray          # (M, 6) rad
+    n_prefix: int
+    state: MotionState = MotionState.RUNNING
+    t_end_actual: float | None = None   # relative sim s at which it stopped/finished
+    q_final: np.ndarray | None = None
+    T_map_base: np.ndarray = field(default_factory=lambda: np.eye(4))
+
+    @property
+    def duration(self) -> float:
+        return float(self.t_knots[-1])
+
+    def q_at(self, t_rel: float) -> np.ndarray:
+        t = min(max(t_rel, 0.0), self.duration)
+        return np.array([np.interp(t, self.t_knots, self.q_knots[:, j]) for j in range(6)])
+
+    def progress(self, t_rel: float) -> float:
+        if self.state != MotionState.RUNNING and self.t_end_actual is not None:
+            t_rel = self.t_end_actual
+        return 1.0 if self.duration <= 0 else float(min(max(t_rel / self.duration, 0.0), 1.0))
+
+    @property
+    def waypoints_q(self) -> np.ndarray:
+        return self.q_knots[self.n_prefix:]
+
+    @property
+    def waypoints_t(self) -> np.ndarray:
+        return self.t_knots[self.n_prefix:]
+
+
+@dataclass
+class Navigation:
+    """A navigation of the mobile base from ``T_start`` to ``T_final`` (= goal @ parking error)."""
+
+    id: str
+    t_start: float
+    duration: float
+    T_start: np.ndarray
+    T_goal: np.ndarray
+    T_final: np.ndarray
+    parking_error_xyzrpy: np.ndarray
+    state: MotionState = MotionState.RUNNING
+    t_end_actual: float | None = None
+    T_end: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        rots = Rotation.from_matrix(np.stack([self.T_start[:3, :3], self.T_final[:3, :3]]))
+        self._slerp = Slerp([0.0, 1.0], rots)
+
+    def pose_at(self, t_rel: float) -> np.ndarray:
+        s = 1.0 if self.duration <= 0 else float(min(max(t_rel / self.duration, 0.0), 1.0))
+        p = (1 - s) * self.T_start[:3, 3] + s * self.T_final[:3, 3]
+        return make_T(self._slerp([s]).as_matrix()[0], p)
+
+    def progress(self, t_rel: float) -> float:
+        if self.state != MotionState.RUNNING and self.t_end_actual is not None:
+            t_rel = self.t_end_actual
+        return 1.0 if self.duration <= 0 else float(min(max(t_rel / self.duration, 0.0), 1.0))
+
+
+def _T_list(T: np.ndarray) -> list[list[float]]:
+    return np.asarray(T, dtype=float).tolist()
+
+
+class SimWorld:
+    """The simulated world: true poses, arm joints, running motion/navigation, sim clock, truth.
+
+    ``clock`` is the wall-time source (seconds, monotonic; default ``time.monotonic``);
+    tests may inject a manual one. RNG streams (from ``config.seed``): ``parking_rng``
+    draws parking errors, ``camera_rng`` sensor noise, independent of each other.
+    """
+
+    def __init__(self, config: WorldConfig | None = None, clock: Callable[[], float] | None = None,
+                 scene: "Scene | None" = None):
+        self.config = config if config is not None else WorldConfig()
+        self.kinematics = kinematics_for(self.config.arm.model)
+        self.lock = threading.RLock()
+        self._clock = clock if clock is not None else time.monotonic
+        self._wall0 = self._clock()
+        ss = np.random.SeedSequence(self.config.seed)
+        park_ss, cam_ss = ss.spawn(2)
+        self.parking_rng = np.random.default_rng(park_ss)
+        self.camera_rng = np.random.default_rng(cam_ss)
+        self._T_mobile_base = self.config.T_mobile_base_T()
+        self._T_tcp_camera = self.config.T_tcp_camera_T()
+        self._T_map_mobile = self.config.T_map_mobile_start_T()
+        q0 = np.asarray(self.config.arm.initial_q, dtype=float)
+        if not self.kinematics.within_limits(q0):
+            raise ValueError(f"arm.initial_q {q0.tolist()} is outside the joint limits")
+        self._q = q0
+        self._motion: JointMotion | None = None        # the current (running or last) arm motion
+        self._motions: dict[str, JointMotion] = {}
+        self._motion_truth: dict[str, dict[str, Any]] = {}
+        self._nav: Navigation | None = None
+        self._navs: dict[str, Navigation] = {}
+        self._parking_override: np.ndarray | None = None
+        self._counter = 0
+        self._scene = scene
+        self._scene_lock = threading.Lock()
+
+    # ------------------------------------------------------------------ clock
+    def sim_time(self) -> float:
+        """Simulated seconds since the world started."""
+        return (self._clock() - self._wall0) * self.config.speedup
+
+    def _next_id(self, prefix: str) -> str:
+        self._counter += 1
+        return f"{prefix}-{self._counter}"
+
+    # ------------------------------------------------------------------ advance
+    def _advance(self, now: float) -> None:
+        """Finish the motion / navigation whose end time has passed (lock held)."""
+        m = self._motion
+        if m is not None and m.state == MotionState.RUNNING and now - m.t_start >= m.duration:
+            self._finish_motion(m, m.duration, MotionState.SUCCEEDED)
+        n = self._nav
+        if n is not None and n.state == MotionState.RUNNING and now - n.t_start >= n.duration:
+            self._finish_nav(n, n.duration, MotionState.SUCCEEDED)
+
+    def _finish_motion(self, m: JointMotion, t_rel: float, state: MotionState) -> None:
+        q = m.q_knots[-1].copy() if state == MotionState.SUCCEEDED else m.q_at(t_rel)
+        m.state, m.t_end_actual, m.q_final = state, float(t_rel), q
+        self._q = q
+        reached = m.waypoints_t <= t_rel + 1e-12
+        fk = self.kinematics.fk
+        self._motion_truth[m.id] = {
+            "state": state.value,
+            "n_waypoints": int(len(m.waypoints_t)),
+            "n_reached": int(np.count_nonzero(reached)),
+            "t_start_sim": m.t_start,
+            "t_end_sim": m.t_start + float(t_rel),
+            # TRUE world TCP pose at each waypoint that was reached (all of them when succeeded)
+            "T_map_tcp": [_T_list(m.T_map_base @ fk(qi)) for qi in m.waypoints_q[reached]],
+            "q_final": q.tolist(),
+            "T_map_tcp_final": _T_list(m.T_map_base @ fk(q)),
+        }
+
+    def _finish_nav(self, n: Navigation, t_rel: float, state: MotionState) -> None:
+        T = n.T_final.copy() if state == MotionState.SUCCEEDED else n.pose_at(t_rel)
+        n.state, n.t_end_actual, n.T_end = state, float(t_rel), T
+        self._T_map_mobile = T
+
+    def _now(self) -> float:
+        now = self.sim_time()
+        self._advance(now)
+        return now
+
+    # ------------------------------------------------------------------ true state
+    def q(self) -> np.ndarray:
+        """Current TRUE joints (rad), interpolated while a motion runs."""
+        with self.lock:
+            now = self._now()
+            m = self._motion
+            if m is not None and m.state == MotionState.RUNNING:
+                return m.q_at(now - m.t_start)
+            return self._q.copy()
+
+    def T_map_mobile(self) -> np.ndarray:
+        """TRUE pose of the mobile base in the map (interpolated while navigating)."""
+        with self.lock:
+            now = self._now()
+            n = self._nav
+            if n is not None and n.state == MotionState.RUNNING:
+                return n.pose_at(now - n.t_start)
+            return self._T_map_mobile.copy()
+
+    def T_mobile_base(self) -> np.ndarray:
+        return self._T_mobile_base.copy()
+
+    def T_tcp_camera(self) -> np.ndarray:
+        """The TRUE hand-eye transform."""
+        return self._T_tcp_camera.copy()
+
+    def T_map_base(self) -> np.ndarray:
+        with self.lock:
+            return self.T_map_mobile() @ self._T_mobile_base
+
+    def T_base_tcp(self) -> np.ndarray:
+        return self.kinematics.fk(self.q())
+
+    def T_map_tcp(self) -> np.ndarray:
+        with self.lock:
+            return self.T_map_base() @ self.kinematics.fk(self.q())
+
+    def T_map_camera(self) -> np.ndarray:
+        with self.lock:
+            return self.T_map_tcp() @ self._T_tcp_camera
+
+    def camera_pose_and_time(self) -> tuple[np.ndarray, float]:
+        """(TRUE T_map_camera, sim time) read atomically."""
+        with self.lock:
+            return self.T_map_camera(), self.sim_time()
+
+    def arm_moving(self) -> bool:
+        with self.lock:
+            self._now()
+            return self._motion is not None and self._motion.state == MotionState.RUNNING
+
+    def base_moving(self) -> bool:
+        with self.lock:
+            self._now()
+            return self._nav is not None and self._nav.state == MotionState.RUNNING
+
+    def current_motion_id(self) -> str | None:
+        with self.lock:
+            self._now()
+            m = self._motion
+            return m.id if m is not None and m.state == MotionState.RUNNING else None
+
+    def scene(self) -> "Scene":
+        """The world's scene, built on first use (open3d)."""
+        with self._scene_lock:          # not the world lock: building takes ~1 s
+            if self._scene is None:
+                from drivers.sim.scene import build_scene
+
+                self._scene = build_scene(self.config)
+            return self._scene
+
+    # ------------------------------------------------------------------ arm motions
+    def start_motion(self, q_knots: np.ndarray, t_knots: np.ndarray, n_prefix: int) -> str:
+        """Start a validated motion (lock held by the caller; see SimArm.move_joints)."""
+        with self.lock:
+            now = self._now()
+            m = JointMotion(id=self._next_id("arm"), t_start=now, t_knots=np.asarray(t_knots, dtype=float),
+                            q_knots=np.asarray(q_knots, dtype=float), n_prefix=n_prefix,
+                            T_map_base=self._T_map_mobile @ self._T_mobile_base)
+            self._motion = m
+            self._motions[m.id] = m
+            self._advance(now)       # a zero-length motion is done at once
+            return m.id
+
+    def motion(self, motion_id: str) -> JointMotion | None:
+        with self.lock:
+            self._now()
+            return self._motions.get(motion_id)
+
+    def stop_arm(self) -> None:
+        """Freeze the arm at its current interpolated joints (idempotent)."""
+        with self.lock:
+            now = self._now()
+            m = self._motion
+            if m is not None and m.state == MotionState.RUNNING:
+                self._finish_motion(m, now - m.t_start, MotionState.STOPPED)
+
+    def reset_arm(self, q: np.ndarray) -> None:
+        """Teleport the arm to joints ``q`` (rad), e.g. for teaching set-up. Refused while moving."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (6,) or not np.all(np.isfinite(q)):
+            raise ValueError(f"reset_arm: expected 6 finite joints, got {q!r}")
+        if not self.kinematics.within_limits(q):
+            raise ValueError(f"reset_arm: {q.tolist()} is outside the joint limits")
+        with self.lock:
+            if self.arm_moving():
+                raise RuntimeError("reset_arm: the arm is moving")
+            self._q = q.copy()
+
+    # ------------------------------------------------------------------ navigation
+    def set_parking_error_override(self, error: np.ndarray | list[float] | None) -> None:
+        """Park exactly at ``goal @ T_from_xyzrpy(error)`` from now on: ``error`` is [x, y, yaw]
+        (m, m, deg) or [x, y, z, roll, pitch, yaw] (m, deg); None returns to the configuration."""
+        with self.lock:
+            if error is None:
+                self._parking_override = None
+                return
+            e = np.asarray(error, dtype=float)
+            if e.shape == (3,):
+                e = np.array([e[0], e[1], 0.0, 0.0, 0.0, e[2]])
+            if e.shape != (6,) or not np.all(np.isfinite(e)):
+                raise ValueError(f"parking error override: expected 3 or 6 finite numbers, got {error!r}")
+            self._parking_override = e
+
+    def draw_parking_error(self) -> np.ndarray:
+        """The next parking error [x, y, z, roll, pitch, yaw] (m, deg): override, fixed, or drawn."""
+        with self.lock:
+            if self._parking_override is not None:
+                return self._parking_override.copy()
+            return self.config.parking_error.draw(self.parking_rng)
+
+    def start_navigation(self, T_map_mobile_goal: np.ndarray, parking_error_xyzrpy: np.ndarray) -> str:
+        """Start a navigation (lock held by the caller; see SimBase.navigate)."""
+        with self.lock:
+            now = self._now()
+            goal = np.asarray(T_map_mobile_goal, dtype=float)
+            err = np.asarray(parking_error_xyzrpy, dtype=float)
+            n = Navigation(id=self._next_id("nav"), t_start=now, duration=self.config.base.navigation_duration_s,
+                           T_start=self._T_map_mobile.copy(), T_goal=goal.copy(),
+                           T_final=goal @ T_from_xyzrpy(err), parking_error_xyzrpy=err.copy())
+            self._nav = n
+            self._navs[n.id] = n
+            return n.id
+
+    def navigation(self, nav_id: str) -> Navigation | None:
+        with self.lock:
+            self._now()
+            return self._navs.get(nav_id)
+
+    def cancel_navigation(self, nav_id: str) -> None:
+        """Stop the base where it is now if ``nav_id`` is the running navigation."""
+        with self.lock:
+            now = self._now()
+            n = self._navs.get(nav_id)
+            if n is not None and n.state == MotionState.RUNNING:
+                self._finish_nav(n, now - n.t_start, MotionState.STOPPED)
+
+    def set_base_pose(self, T_map_mobile: np.ndarray) -> None:
+        """Teleport the mobile base (set-up only). Refused while the base or the arm moves."""
+        T = np.asarray(T_map_mobile, dtype=float)
+        with self.lock:
+            if self.base_moving() or self.arm_moving():
+                raise RuntimeError("set_base_pose: the robot is moving")
+            self._T_map_mobile = T.copy()
+
+    # ------------------------------------------------------------------ truth
+    def truth(self, motion_id: str | None = None, include_motions: bool = True) -> dict[str, Any]:
+        """JSON-able ground truth: poses (4x4 lists), joints, the last navigation and its parking
+        error, and per finished arm motion the TRUE world TCP pose at each reached waypoint.
+        ``motion_id`` restricts ``motions`` to that one (KeyError if unknown and not finished)."""
+        with self.lock:
+            now = self._now()
+            q = self.q()
+            T_map_mobile = self.T_map_mobile()
+            T_map_base = T_map_mobile @ self._T_mobile_base
+            T_base_tcp = self.kinematics.fk(q)
+            T_map_tcp = T_map_base @ T_base_tcp
+            out: dict[str, Any] = {
+                "robot_id": self.config.robot_id,
+                "sim_time": now,
+                "T_map_mobile": _T_list(T_map_mobile),
+                "T_mobile_base": _T_list(self._T_mobile_base),
+                "T_map_base": _T_list(T_map_base),
+                "q": q.tolist(),
+                "T_base_tcp": _T_list(T_base_tcp),
+                "T_map_tcp": _T_list(T_map_tcp),
+                "T_tcp_camera_true": _T_list(self._T_tcp_camera),
+                "T_map_camera": _T_list(T_map_tcp @ self._T_tcp_camera),
+                "arm_moving": self._motion is not None and self._motion.state == MotionState.RUNNING,
+                "parking_error_xyzrpy": None,
+                "navigation": None,
+            }
+            n = self._nav
+            if n is not None:
+                T_now = n.T_end if n.T_end is not None else T_map_mobile
+                out["navigation"] = {
+                    "id": n.id,
+                    "state": n.state.value,
+                    "T_map_mobile_goal": _T_list(n.T_goal),
+                    "parking_error_drawn_xyzrpy": n.parking_error_xyzrpy.tolist(),
+                }
+                if n.state == MotionState.SUCCEEDED:
+                    out["parking_error_xyzrpy"] = n.parking_error_xyzrpy.tolist()
+                elif n.state != MotionState.RUNNING:
+                    # cancelled: where the base stopped, relative to the goal (m, deg)
+                    out["parking_error_xyzrpy"] = xyzrpy_from_T(inv_T(n.T_goal) @ T_now).tolist()
+            if motion_id is not None:
+                if motion_id not in self._motion_truth:
+                    raise KeyError(f"no finished arm motion {motion_id!r}")
+                out["motions"] = {motion_id: self._motion_truth[motion_id]}
+            elif include_motions:
+                out["motions"] = dict(self._motion_truth)
+            return out
