@@ -100,6 +100,9 @@ def connect_robot(cfg: RobotConfig, sim: SimOptions | None = None) -> Iterator[R
             from drivers.sim.camera import SimCamera
 
             server, session = stack.enter_context(open_loopback_pair())
+            # the runner's token goes first and is withdrawn last: closing the servers
+            # before it keeps the drivers from reporting a lost runner at a normal exit
+            stack.enter_context(RunnerPresence(session, cfg.robot_id))
             # the camera is served on its own so that a render never holds up arm calls
             stack.enter_context(serve_drivers(
                 server, cfg.robot_id, arm=SimArm(world), base=SimBase(world),
@@ -109,7 +112,7 @@ def connect_robot(cfg: RobotConfig, sim: SimOptions | None = None) -> Iterator[R
             if cfg.bus.config is None:
                 raise ValueError(f"{cfg.source}: bus.config: a real robot needs a zenoh config file")
             session = stack.enter_context(open_session(BusConfig.from_file(cfg.resolve(cfg.bus.config))))
-        stack.enter_context(RunnerPresence(session, cfg.robot_id))
+            stack.enter_context(RunnerPresence(session, cfg.robot_id))
         publisher = session.declare_publisher(protocol.runner_status_key(cfg.robot_id))
         stack.callback(publisher.undeclare)
         clients = connect_clients(session, cfg.robot_id, timeout_s=timeout_s)

@@ -81,9 +81,11 @@ class _StatusWatcher:
             if self.last.get(id(node)) != status:
                 self.last[id(node)] = status
                 if status != "INVALID":
-                    changed.append((_node_path(node), status))
-        for path, status in changed:
-            self.printer.node_status(path, status)
+                    changed.append((node, _node_path(node), status))
+        for node, path, status in changed:
+            if not node.children or node is self.root:   # leaves, and the root's outcome
+                self.printer.node_status(path, status)
+        changed = [(p, s) for _, p, s in changed]
         if changed and self.publish is not None:
             self.publish({"nodes": [{"path": p, "status": s} for p, s in changed],
                           "root": self.root.status.name})
@@ -234,6 +236,7 @@ def run_task(task_path: Path, cfg, *, out_dir: Path | None, sim_options=None,
                            limits=JointLimits.ur5e(), registration_config=registration_config,
                            on_event=printer.event)
         root = build_tree(spec, ctx)
+        printer.beta = _ipe_beta(spec)
         printer.line(f"running task {spec.task!r} on robot {cfg.robot_id!r} ({'simulated' if conn.is_sim else 'real'})")
 
         def stop_arm() -> None:
@@ -256,3 +259,11 @@ def run_task(task_path: Path, cfg, *, out_dir: Path | None, sim_options=None,
     if out_dir is not None:
         write_json_atomic(Path(out_dir) / REPORT_NAME, report)
     return RunOutcome(status=status, reason=reason, report=report)
+
+
+def _ipe_beta(spec) -> int | None:
+    """``attempts`` of the retry that wraps an ``ipe`` node (IPE's beta), if any."""
+    for node in spec.nodes():
+        if node.type == "retry" and any(child.type == "ipe" for child in node.children):
+            return int(node.params.attempts)
+    return None
