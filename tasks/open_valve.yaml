@@ -1,5 +1,3 @@
-# Task tree of 'open_valve', taught 2026-12-14T23:04:40+00:00 (mmpa teach --scripted valve).
-# Edit freely; `mmpa validate open_valve.yaml` checks it. Units are in the key names.
 version: 1
 task: open_valve
 bundle: open_valve.bundle            # relative to this file
@@ -11,7 +9,7 @@ tree:
           name: open_valve
           children:
             - navigate: {timeout_s: 120}
-            - retry:                  # beta: IPE iterations at most; never retries a fatal reason
+            - retry:                  # bounded by beta; never retries a fatal reason
                 attempts: 5
                 child:
                   ipe: {alpha: {translation_m: 0.002, rotation_deg: 0.5}}
@@ -22,4 +20,4 @@ tree:
           children:
             - stop_arm: {}
             - move_named: {pose: stow}
-            - fail: {}              # the task still ends as a failure, with its reason
+            - fail: {}               # the task still ends as a failure, with its reason
