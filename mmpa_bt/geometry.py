@@ -8,6 +8,7 @@ roll/pitch/yaw the extrinsic x-y-z Euler angles (``R = Rz(yaw) @ Ry(pitch) @ Rx(
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -72,7 +73,10 @@ def T_from_xyzrpy(v: Sequence[float]) -> np.ndarray:
 def xyzrpy_from_T(T: np.ndarray) -> np.ndarray:
     """4x4 -> ``[x, y, z, roll, pitch, yaw]`` (m and degrees)."""
     T = np.asarray(T, dtype=float)
-    rpy = Rotation.from_matrix(T[:3, :3]).as_euler("xyz", degrees=True)
+    with warnings.catch_warnings():
+        # at pitch +-90 deg roll and yaw are not unique: scipy sets yaw to 0 and warns
+        warnings.filterwarnings("ignore", message="Gimbal lock detected")
+        rpy = Rotation.from_matrix(T[:3, :3]).as_euler("xyz", degrees=True)
     return np.concatenate([T[:3, 3], rpy])
 
 

@@ -190,6 +190,8 @@ def truth_section(conn, bundle, path_motion_id: str | None, dT_B_est: np.ndarray
         out.update({"E_R": None, "E_t": None, "axis_error": None})
     out["path_error_mm"] = None
     motions = truth.get("motions") or {}
+    out["motion_states"] = {mid: m.get("state") for mid, m in motions.items()}
+    out["arm_moving_at_end"] = bool(truth.get("arm_moving", False))
     if path_motion_id and path_motion_id in motions:
         executed = np.asarray(motions[path_motion_id]["T_map_tcp"], dtype=float)
         taught = np.einsum("ij,njk->nik", T_map_base_taught, bundle.path.T_base_tcp)

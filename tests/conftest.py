@@ -1,0 +1,25 @@
+"""Shared fixtures: one task taught in simulation for the whole session."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+EXAMPLE_TASK = REPO / "tasks" / "open_valve.yaml"
+
+
+@pytest.fixture(scope="session")
+def taught_task(tmp_path_factory) -> Path:
+    """Teach the scripted valve demonstration over loopback zenoh; returns the task file."""
+    from mmpa_bt.connection import SimOptions, connect_robot
+    from mmpa_bt.progress import ProgressPrinter
+    from mmpa_bt.robot_config import load_robot_config
+    from mmpa_bt.teach import teach_scripted
+
+    out = tmp_path_factory.mktemp("taught")
+    cfg = load_robot_config()
+    with connect_robot(cfg, SimOptions(seed=0)) as conn:
+        result = teach_scripted("valve_e2e", out, cfg, conn, printer=ProgressPrinter(quiet=True))
+    return result.task_file
