@@ -4,7 +4,7 @@ Two kinds of data, no downloads:
 - a synthetic textured workbench scene (demo-world layout) ray-cast into two RGB-D views
   with a known relative pose and 1 mm depth noise;
 - real Kinect frames of TUM RGB-D fr1/plant (CC BY 4.0, Sturm et al. 2012) in
-  /work/shared/data/tum_fr1_plant with motion-capture ground truth.
+  ../shared/data/tum_fr1_plant (beside the repository) with motion-capture ground truth.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from mmpa_bt.geometry import E_R, E_t, T_from_xyz_quat, T_from_xyzrpy, inv_T, ma
 from mmpa_bt.registration import ICPScale, RegistrationConfig, RegistrationResult, register  # noqa: E402
 from mmpa_bt.rgbd import Intrinsics, RGBDFrame, frame_to_cloud  # noqa: E402
 
-TUM_DIR = Path("/work/shared/data/tum_fr1_plant")
+TUM_DIR = Path(__file__).resolve().parents[2] / "shared" / "data" / "tum_fr1_plant"  # shared/ lies beside the repo
 DEMO_K = Intrinsics(fx=615.0, fy=615.0, cx=319.5, cy=239.5, width=640, height=480)
 
 
