@@ -202,14 +202,15 @@ class IPEIteration(RobotBehaviour):
         translation_m = translation_norm(dT_C)
         rotation_deg = rotation_angle_deg(dT_C)
         dT_C_xyzrpy = xyzrpy_from_T(dT_C).tolist()
-        record = {"k": k, "dT_C": dT_C_xyzrpy, "translation_m": translation_m, "rotation_deg": rotation_deg,
-                  "fitness": float(result.fitness), "inlier_rmse": float(result.inlier_rmse),
-                  "register_s": register_s, "dT_B": dT_B.tolist()}
-        self.bb.ipe_iterations = list(self.bb.ipe_iterations) + [record]
-        self.bb.dT_B = dT_B
         p = self.params.alpha
         alpha = Alpha(translation_m=p.translation_m, rotation_deg=p.rotation_deg)
         converged = bool(camera_offset_within(dT_C, alpha))
+        record = {"k": k, "dT_C": dT_C_xyzrpy, "translation_m": translation_m, "rotation_deg": rotation_deg,
+                  "fitness": float(result.fitness), "inlier_rmse": float(result.inlier_rmse),
+                  "register_s": register_s, "dT_B": dT_B.tolist(), "converged": converged,
+                  "alpha": {"translation_m": p.translation_m, "rotation_deg": p.rotation_deg}}
+        self.bb.ipe_iterations = list(self.bb.ipe_iterations) + [record]
+        self.bb.dT_B = dT_B
         self.bb.ipe_converged = converged
         self.emit("ipe_iteration", k=k, dT_C=dT_C_xyzrpy, translation_m=translation_m, rotation_deg=rotation_deg,
                   alpha={"translation_m": p.translation_m, "rotation_deg": p.rotation_deg},

@@ -184,6 +184,7 @@ def truth_section(conn, bundle, path_motion_id: str | None, dT_B_est: np.ndarray
     dT_B_true = true_base_offset(T_map_base_taught, T_map_base_now)
     out: dict[str, Any] = {"dT_B": dT_B_true.tolist(), "dT_B_xyzrpy": xyzrpy_from_T(dT_B_true).tolist(),
                            "parking_error_xyzrpy": truth.get("parking_error_xyzrpy")}
+    out["_paths"] = None
     if dT_B_est is not None:
         out.update(estimate_errors(dT_B_true, np.asarray(dT_B_est)))
     else:
@@ -197,6 +198,7 @@ def truth_section(conn, bundle, path_motion_id: str | None, dT_B_est: np.ndarray
         taught = np.einsum("ij,njk->nik", T_map_base_taught, bundle.path.T_base_tcp)
         if len(executed) == len(taught):
             out["path_error_mm"] = path_error_mm(taught, executed)
+            out["_paths"] = (taught, executed)
         else:
             out["path_error_mm"] = {"error": f"executed {len(executed)} samples of {len(taught)}"}
     return out
@@ -258,8 +260,15 @@ def run_task(task_path: Path, cfg, *, out_dir: Path | None, sim_options=None,
             except Exception as exc:
                 report["truth"] = {"error": f"ground truth unavailable: {exc}"}
         conn.publish_status({"root": status.upper(), "reason": reason, "done": True})
+    paths = (report.get("truth") or {}).pop("_paths", None)
     if out_dir is not None:
         write_json_atomic(Path(out_dir) / REPORT_NAME, report)
+        from mmpa_bt.plots import plot_run
+
+        try:
+            plot_run(report, *(paths or (None, None)), path=Path(out_dir) / "run.png")
+        except Exception as exc:  # a picture must never cost the report
+            printer.line(f"[yellow]could not draw run.png[/yellow]: {exc}")
     return RunOutcome(status=status, reason=reason, report=report)
 
 

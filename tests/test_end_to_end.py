@@ -42,6 +42,7 @@ def test_taught_task_repeats_the_path_within_3_mm(taught_task: Path, tmp_path: P
     assert truth["path_error_mm"]["max"] < 3.0
     assert np.asarray(report["ipe"]["dT_B"]).shape == (4, 4)
     assert report["seconds"] > 0
+    assert (tmp_path / "run.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_example_task_in_tasks_runs(tmp_path: Path) -> None:
@@ -61,6 +62,7 @@ def test_out_of_reach_ends_unreachable_without_moving_toward_it(taught_task: Pat
     assert len(report["ipe"]["iterations"]) == 1
     assert report["ipe"]["iterations"][0]["dT_C"][1] < -0.3   # the 0.7 m offset was seen
     assert report["truth"]["path_error_mm"] is None
+    assert (tmp_path / "run.png").is_file()
 
 
 def test_out_of_view_ends_in_a_named_ipe_failure(taught_task: Path, tmp_path: Path) -> None:
