@@ -11,6 +11,7 @@ import pydantic
 import pytest
 import zenoh
 
+from tests.fakes.clock import wait_until
 from drivers import protocol
 from drivers.bus import (AliveToken, BusConfig, BusError, LivelinessWatcher, RunnerPresence,
                          free_tcp_port, loopback_pair, open_loopback_pair, open_session, request,
@@ -26,13 +27,6 @@ def pair():
         yield server, client
 
 
-def wait_until(pred, timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.005)
-    return True
 
 
 def serve_ready(server, client, key: str, callback):

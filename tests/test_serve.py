@@ -11,6 +11,7 @@ import time
 import numpy as np
 import pytest
 
+from tests.fakes.clock import wait_until
 from drivers import bus, protocol
 from drivers.bus import BusConfig, RunnerPresence, loopback_pair, open_session, wait_connected
 from drivers.clients import (ArmClient, BaseClient, CameraClient, DriverError, MotionState,
@@ -22,13 +23,6 @@ from tests.fakes.bus_fakes import FakeArm, FakeBase, FakeCamera, ManualClock
 ROBOT = "r1"
 
 
-def wait_until(pred, timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.005)
-    return True
 
 
 @pytest.fixture

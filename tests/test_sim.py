@@ -24,21 +24,11 @@ from drivers.sim.config import (
 from drivers.sim.world import SimWorld
 from mmpa_bt.geometry import T_from_xyzrpy, inv_T, make_T, rotation_angle_deg, transform_points
 from mmpa_bt.rgbd import frame_points
+from tests.fakes.clock import ManualClock
 
 NOISELESS = CameraConfig(noise=CameraNoiseConfig(depth_k_per_m=0.0, color_sigma=0.0, grazing_cos_min=0.0))
 
 
-class ManualClock:
-    """A wall clock that only moves when told (deterministic motion tests)."""
-
-    def __init__(self) -> None:
-        self.t = 100.0
-
-    def __call__(self) -> float:
-        return self.t
-
-    def advance(self, dt: float) -> None:
-        self.t += dt
 
 
 def wait_until(pred, timeout_s: float = 10.0, poll_s: float = 0.002) -> None:

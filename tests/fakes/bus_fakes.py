@@ -19,19 +19,7 @@ import numpy as np
 from drivers.clients import ArmState, DriverError, MotionState, MotionStatus
 from mmpa_bt.geometry import T_from_xyzrpy
 from mmpa_bt.rgbd import Intrinsics, RGBDFrame
-
-
-class ManualClock:
-    """A clock that only moves when told to (seconds)."""
-
-    def __init__(self, t: float = 100.0):
-        self.t = t
-
-    def __call__(self) -> float:
-        return self.t
-
-    def advance(self, dt: float) -> None:
-        self.t += dt
+from tests.fakes.clock import ManualClock  # noqa: F401  (re-exported for the bus tests)
 
 
 class _Injectable:

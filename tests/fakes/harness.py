@@ -12,6 +12,7 @@ from py_trees.common import Status
 
 from behaviors.context import RobotContext
 from mmpa_bt.geometry import T_from_xyzrpy
+from tests.fakes.clock import ManualClock
 from tests.fakes.fake_arm import FakeArm
 from tests.fakes.fake_base import FakeBase
 from tests.fakes.fake_bundle import T_TCP_CAMERA, make_bundle
@@ -24,17 +25,7 @@ STOW_Q = np.array([0.0, -2.2, 2.3, -1.67, -1.5708, 0.0])
 HOME_Q = np.array([0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0])
 
 
-class FakeClock:
-    """A manual monotonic clock (seconds) for deterministic timeouts."""
-
-    def __init__(self, start: float = 100.0):
-        self.now = start
-
-    def __call__(self) -> float:
-        return self.now
-
-    def advance(self, seconds: float) -> None:
-        self.now += seconds
+FakeClock = ManualClock
 
 
 @dataclass
