@@ -206,7 +206,6 @@ class URKinematics:
                     xz = x6[0] * s1 - x6[1] * c1  # = s5 c6
                     yz = y6[0] * s1 - y6[1] * c1  # = -s5 s6
                     t6 = float(np.arctan2(-yz / s5, xz / s5))
-                T01 = _dh_T(t1, d1, 0.0, al[0])
                 T45 = _dh_T(t5, d5, 0.0, al[4])
                 T56 = _dh_T(t6, d6, 0.0, al[5])
                 T14 = _dh_T_inv(t1, d1, 0.0, al[0]) @ T @ np.linalg.inv(T45 @ T56)

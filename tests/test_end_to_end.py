@@ -6,7 +6,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from mmpa_bt.connection import SimOptions
 from mmpa_bt.progress import ProgressPrinter
