@@ -233,6 +233,33 @@ def sim(world: Optional[Path] = typer.Option(None, "--world", help="world config
             print("stopped")
 
 
+bench_app = typer.Typer(no_args_is_help=True, help="Experiments and benchmarks: print figures, write results.json, "
+                                                 "tables.md and PNG plots to --out.")
+app.add_typer(bench_app, name="bench")
+
+
+@bench_app.command("registration")
+def bench_registration(quick: bool = typer.Option(False, "--quick", help="fewer pairs (a smoke run)"),
+                       suite: Optional[list[str]] = typer.Option(None, "--suite", help="sim and/or tum (default both)"),
+                       out: Path = typer.Option(Path("out/bench-registration"), "--out")) -> None:
+    """Registration: ours against the paper's straightforward pipeline, same pairs, one run."""
+    from mmpa_bt.bench.registration import run_cli
+
+    raise typer.Exit(run_cli(quick=quick, suites=suite or None, out=out))
+
+
+@bench_app.command("paper")
+def bench_paper(site: str = typer.Option("site1", "--site", help="site1, site2, site2p or all"),
+                trials: int = typer.Option(30, "--trials", min=1),
+                seed: int = typer.Option(0, "--seed"),
+                ablation: Optional[str] = typer.Option(None, "--ablation", help="alpha, beta or scenes"),
+                out: Path = typer.Option(Path("out/bench-paper"), "--out")) -> None:
+    """The paper's experiments on the simulator, with its figures beside ours."""
+    from mmpa_bt.bench.paper import run_cli
+
+    raise typer.Exit(run_cli(site=site, trials=trials, seed=seed, ablation=ablation, out=out))
+
+
 def main() -> None:
     app()
 
