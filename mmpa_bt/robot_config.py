@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import yaml
@@ -45,6 +45,11 @@ class RobotConfig(_Strict):
     request_timeout_s: float = Field(default=5.0, gt=0)
     sim: SimSection = SimSection()
     bus: BusSection = BusSection()
+    # driver sections of a real robot, validated by each driver's own config model
+    # (drivers/ur, drivers/realsense, drivers/nav2) when the driver starts
+    ur: dict[str, Any] | None = None
+    realsense: dict[str, Any] | None = None
+    nav2: dict[str, Any] | None = None
     source: Path | None = None
 
     @field_validator("T_tcp_camera_xyzrpy", "T_mobile_base_xyzrpy")
