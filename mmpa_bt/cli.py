@@ -154,18 +154,25 @@ def _teach(name: str, cfg, out_dir: Path, scripted: str, seed, quiet) -> "object
     from mmpa_bt.progress import ProgressPrinter
     from mmpa_bt.teach import TeachError, teach_scripted
 
+    from mmpa_bt.connection import ConnectionError_
+    from mmpa_bt.teach import TeachAborted, teach_guided
+
     printer = ProgressPrinter(_console(), quiet=quiet)
-    if cfg.kind != "sim":
-        _err("teaching a real robot by hand is not available yet; use a robot config of kind 'sim' "
-             "with --scripted")
-        raise typer.Exit(2)
-    # the base must stand exactly where it is taught: no parking error is drawn while teaching
-    with connect_robot(cfg, SimOptions(seed=seed)) as conn:
-        try:
-            return teach_scripted(name, out_dir, cfg, conn, demo=scripted, printer=printer)
-        except TeachError as exc:
-            _err(f"teach failed, nothing written: {exc}")
-            raise typer.Exit(1) from None
+    try:
+        # simulation: the base stands exactly where it is taught (no parking error is drawn)
+        with connect_robot(cfg, SimOptions(seed=seed) if cfg.kind == "sim" else None) as conn:
+            if cfg.kind == "sim":
+                return teach_scripted(name, out_dir, cfg, conn, demo=scripted, printer=printer)
+            return teach_guided(name, out_dir, cfg, conn, printer=printer)
+    except TeachAborted as exc:
+        _err(f"teach aborted: {exc}")
+        raise typer.Exit(1) from None
+    except TeachError as exc:
+        _err(f"teach failed, nothing written: {exc}")
+        raise typer.Exit(1) from None
+    except ConnectionError_ as exc:
+        _err(str(exc))
+        raise typer.Exit(2) from None
 
 
 @app.command()
@@ -173,7 +180,8 @@ def teach(name: str, robot: Optional[Path] = ROBOT_OPT,
           scripted: str = typer.Option("valve", "--scripted", help="scripted demonstration (simulation): valve"),
           out: Path = typer.Option(Path("tasks"), "--out", help="directory for NAME.yaml and NAME.bundle/"),
           seed: Optional[int] = SEED_OPT, quiet: bool = QUIET_OPT) -> None:
-    """Record a task bundle and a task file (in simulation: a scripted demonstration)."""
+    """Record a task bundle and a task file: in simulation a scripted demonstration, on a real
+    robot guided prompts (freedrive, capture the reference, record the path by hand)."""
     cfg = _robot(robot)
     _install_sigint_as_keyboard_interrupt()
     _teach(name, cfg, out, scripted, seed, quiet)
@@ -231,6 +239,64 @@ def sim(world: Optional[Path] = typer.Option(None, "--world", help="world config
             threading.Event().wait()
         except KeyboardInterrupt:
             print("stopped")
+
+
+class DriverKind(str, Enum):
+    arm = "arm"
+    camera = "camera"
+    base = "base"
+
+
+@app.command()
+def driver(kind: DriverKind, robot: Path = typer.Option(..., "--robot", help="robot config YAML of a real robot")) -> None:
+    """Serve a real driver (arm: UR via ur_rtde, camera: RealSense, base: Nav2) until Ctrl-C."""
+    import threading
+
+    from drivers.bus import BusConfig, open_session
+    from drivers.serve import serve_drivers
+
+    cfg = _robot(robot)
+    if cfg.kind != "real" or cfg.bus.config is None:
+        _err(f"{cfg.source}: kind must be 'real' with a bus.config zenoh file to serve a real driver "
+             f"(the simulated drivers are served by `mmpa sim`)")
+        raise typer.Exit(2)
+    _install_sigint_as_keyboard_interrupt()
+    try:
+        bus_cfg = BusConfig.from_file(cfg.resolve(cfg.bus.config))
+    except ValueError as exc:
+        _err(f"{cfg.source}: bus.config: {exc}")
+        raise typer.Exit(2) from None
+    with open_session(bus_cfg) as session:
+        try:
+            impl = _make_driver(kind, cfg, session)
+        except ValueError as exc:  # configuration errors name file and field
+            _err(str(exc))
+            raise typer.Exit(2) from None
+        try:
+            with serve_drivers(session, cfg.robot_id, **{kind.value: impl}):
+                print(f"{kind.value} driver of robot {cfg.robot_id!r} served; Ctrl-C to stop")
+                threading.Event().wait()
+        except KeyboardInterrupt:
+            print("stopped")
+        finally:
+            close = getattr(impl, "close", None)
+            if callable(close):
+                close()
+
+
+def _make_driver(kind: "DriverKind", cfg, session):
+    """The real driver named by ``kind``, configured from the robot config."""
+    if kind == DriverKind.arm:
+        from drivers.ur.driver import URArm
+
+        return URArm.from_robot_config(cfg)
+    if kind == DriverKind.camera:
+        from drivers.realsense.driver import RealSenseCamera
+
+        return RealSenseCamera.from_robot_config(cfg)
+    from drivers.nav2.driver import Nav2Base
+
+    return Nav2Base.from_robot_config(cfg, session)
 
 
 bench_app = typer.Typer(no_args_is_help=True, help="Experiments and benchmarks: print figures, write results.json, "

@@ -26,7 +26,7 @@ from mmpa_bt.robot_config import RobotConfig
 SCRIPTED_DEMOS = ("valve",)
 
 TASK_TEMPLATE = """\
-# Task tree of {task!r}, taught {created} (mmpa teach --scripted {demo}).
+# Task tree of {task!r}, taught {created} (mmpa teach, {demo}).
 # Edit freely; `mmpa validate {file}` checks it. Units are in the key names.
 version: 1
 task: {task}
@@ -153,13 +153,18 @@ def teach_scripted(task: str, out_dir: Path, cfg: RobotConfig, conn: RobotConnec
     printer.line(f"path demonstrated and recorded: {len(recorded)} samples at {rate_hz:g} Hz over {recorded.t[-1]:.1f} s")
     _move_to(conn, state.q, limits, speed_scale=0.5)
 
-    # 3. write bundle and task file (atomically)
-    out_dir = Path(out_dir)
+    return _write_task(task, Path(out_dir), cfg, T_map_mobile, state.q, kin.fk(state.q), frame, reference,
+                       recorded, demo=f"--scripted {demo}", printer=printer)
+
+
+def _write_task(task: str, out_dir: Path, cfg: RobotConfig, T_map_mobile: np.ndarray, sampling_q: np.ndarray,
+                T_base_tcp_sampling: np.ndarray, frame, reference, path: TaughtPath, *, demo: str,
+                printer: ProgressPrinter) -> TeachResult:
+    """Write the bundle (atomically) and then the task file next to it."""
     out_dir.mkdir(parents=True, exist_ok=True)
     bundle = Bundle(task=task, robot_id=cfg.robot_id, arm_model=cfg.arm_model, created=now_iso(),
-                    T_map_mobile=T_map_mobile, sampling_q=state.q, T_base_tcp_sampling=kin.fk(state.q),
-                    T_tcp_camera=cfg.T_tcp_camera, intrinsics=frame.intrinsics, reference=reference,
-                    path=recorded)
+                    T_map_mobile=T_map_mobile, sampling_q=sampling_q, T_base_tcp_sampling=T_base_tcp_sampling,
+                    T_tcp_camera=cfg.T_tcp_camera, intrinsics=frame.intrinsics, reference=reference, path=path)
     bundle_dir = save_bundle(bundle, out_dir / f"{task}.bundle")
     task_file = out_dir / f"{task}.yaml"
     text = TASK_TEMPLATE.format(task=task, created=bundle.created, demo=demo, file=task_file.name,
@@ -168,5 +173,76 @@ def teach_scripted(task: str, out_dir: Path, cfg: RobotConfig, conn: RobotConnec
     tmp.write_text(text)
     tmp.replace(task_file)
     printer.line(f"wrote {task_file} and {bundle_dir}")
-    return TeachResult(task_file=task_file, bundle_dir=bundle_dir, samples=len(recorded),
+    return TeachResult(task_file=task_file, bundle_dir=bundle_dir, samples=len(path),
                        reference_points=len(reference.points))
+
+
+# ---------------------------------------------------------------- guided teaching by hand
+
+class TeachAborted(TeachError):
+    """The operator aborted at a prompt (Ctrl-C or end of input); nothing was written."""
+
+
+def _prompt(ask, text: str) -> str:
+    try:
+        return ask(text)
+    except (EOFError, KeyboardInterrupt):
+        raise TeachAborted("aborted at the prompt: nothing was written") from None
+
+
+def teach_guided(task: str, out_dir: Path, cfg: RobotConfig, conn: RobotConnection, *, rate_hz: float = 20.0,
+                 reference_voxel_m: float = 0.003, ask=input, printer: ProgressPrinter | None = None) -> TeachResult:
+    """Teach ``task`` by hand on a robot whose arm supports freedrive and path recording.
+
+    Prompts: freedrive on, place the camera and press Enter to capture the reference;
+    press Enter to start and again to stop recording the path; freedrive off. The bundle
+    and the task file are written only at the end: an abort at any prompt (Ctrl-C, end
+    of input) or any failure leaves no partial bundle, and freedrive is switched off.
+    """
+    from mmpa_bt.kinematics import kinematics_for
+    from mmpa_bt.rgbd import frame_to_cloud
+
+    printer = printer or ProgressPrinter()
+    arm, camera, base = conn.clients.arm, conn.clients.camera, conn.clients.base
+    for method in ("set_freedrive", "start_recording", "stop_recording"):
+        if not callable(getattr(arm, method, None)):
+            raise TeachError(f"the arm driver has no {method}(): guided teaching needs freedrive and path recording")
+    kin = kinematics_for(cfg.arm_model)
+    T_map_mobile = base.get_pose()
+    printer.line(f"teach {task!r}: parking pose recorded (x {T_map_mobile[0, 3]:.3f} m, y {T_map_mobile[1, 3]:.3f} m)")
+    recording = False
+    arm.set_freedrive(True)
+    try:
+        printer.line("freedrive is ON: guide the arm by hand")
+        _prompt(ask, "Place the camera so that it sees the workbench, then press Enter to capture the reference: ")
+        state = arm.get_state()
+        frame = camera.capture()
+        cloud = frame_to_cloud(frame)
+        if len(cloud.points) < 1000:
+            raise TeachError(f"the reference capture has only {len(cloud.points)} points: is the workbench in view?")
+        reference = cloud.voxel_down_sample(reference_voxel_m) if reference_voxel_m > 0 else cloud
+        printer.line(f"reference captured: {frame.valid_count()} depth readings -> {len(reference.points)} points")
+        _prompt(ask, "Move to the start of the task, then press Enter to START recording the path: ")
+        arm.start_recording(rate_hz)
+        recording = True
+        printer.line(f"recording at {rate_hz:g} Hz: demonstrate the task")
+        _prompt(ask, "Press Enter to STOP recording: ")
+        recorded = arm.stop_recording()
+        recording = False
+    except BaseException:
+        if recording:
+            try:
+                arm.stop_recording()
+            except Exception:
+                pass
+        raise
+    finally:
+        arm.set_freedrive(False)
+        printer.line("freedrive is OFF")
+    path = TaughtPath(t=np.asarray(recorded.t) - float(np.asarray(recorded.t)[0]),
+                      T_base_tcp=np.asarray(recorded.T_base_tcp), q=np.asarray(recorded.q))
+    if len(path) < 2:
+        raise TeachError(f"the recorded path has {len(path)} sample(s): record for longer")
+    printer.line(f"path recorded: {len(path)} samples over {path.t[-1]:.1f} s")
+    return _write_task(task, Path(out_dir), cfg, T_map_mobile, state.q, kin.fk(state.q), frame, reference, path,
+                       demo="by hand", printer=printer)
