@@ -291,9 +291,15 @@ def _make_driver(kind: "DriverKind", cfg, session):
 
         return URArm.from_robot_config(cfg)
     if kind == DriverKind.camera:
+        from drivers.clients import DriverError
         from drivers.realsense.driver import RealSenseCamera
 
-        return RealSenseCamera.from_robot_config(cfg)
+        camera = RealSenseCamera.from_robot_config(cfg)
+        try:
+            camera.start()          # no device / wrong device: a clear error now, not at the first capture
+        except DriverError as exc:
+            raise ValueError(f"{cfg.source}: realsense: {exc.message}") from None
+        return camera
     from drivers.nav2.driver import Nav2Base
 
     return Nav2Base.from_robot_config(cfg, session)
