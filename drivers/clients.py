@@ -10,6 +10,10 @@ Errors: a request that the driver refuses or cannot carry out raises
 ``DriverError("TIMEOUT", ...)``; a driver whose liveliness token is gone reports
 ``is_alive() == False`` and its requests raise ``DriverError("DRIVER_LOST", ...)``.
 
+``TeachableArmClient`` extends ``ArmClient`` additively (controller IK, linear moves,
+freedrive, path recording) for real arms such as drivers.ur; code that needs only an
+``ArmClient`` is unaffected.
+
 The zenoh implementations (``ZenohArmClient``, ``ZenohCameraClient``, ``ZenohBaseClient``,
 ``connect_clients``) are at the end of this module; zenoh is imported only when one is made.
 """
@@ -22,6 +26,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from mmpa_bt.path import TaughtPath
 from mmpa_bt.rgbd import RGBDFrame
 
 
@@ -80,6 +85,33 @@ class ArmClient(Protocol):
     def motion_status(self, motion_id: str) -> MotionStatus: ...
     def stop(self) -> None:
         """Stop any motion now (idempotent)."""
+        ...
+
+
+@runtime_checkable
+class TeachableArmClient(ArmClient, Protocol):
+    """An arm that also solves IK on its controller, moves linearly, and supports teaching
+    by hand (freedrive and path recording). Additive: every ArmClient user works with it;
+    served over the bus, a driver without these methods replies ``NOT_SUPPORTED``."""
+
+    def ik(self, T_base_tcp: np.ndarray, q_seed: np.ndarray) -> np.ndarray | None:
+        """Joints (6,) rad reaching the flange pose ``T_base_tcp`` nearest ``q_seed``, or
+        None when unreachable (or outside the joint / safety limits)."""
+        ...
+    def move_linear(self, T_base_tcp_waypoints: np.ndarray, speed: float, acc: float, blend: float) -> str:
+        """Start a straight-line TCP path through (N, 4, 4) poses at ``speed`` m/s,
+        ``acc`` m/s^2, blend radius ``blend`` m at interior waypoints; returns a motion id
+        (same status/stop as move_joints)."""
+        ...
+    def set_freedrive(self, on: bool) -> None:
+        """Freedrive (hand guiding, UR teach mode) on or off."""
+        ...
+    def start_recording(self, rate_hz: float | None = None) -> None:
+        """Start recording the arm at ``rate_hz`` (None: the driver's configured rate)."""
+        ...
+    def stop_recording(self) -> TaughtPath:
+        """Stop recording: ``TaughtPath`` with ``t`` (s from the first sample),
+        ``T_base_tcp`` (N, 4, 4) and ``q`` (N, 6)."""
         ...
 
 
@@ -171,7 +203,8 @@ class _ZenohDriverClient:
 
 
 class ZenohArmClient(_ZenohDriverClient):
-    """``ArmClient`` over the bus."""
+    """``TeachableArmClient`` over the bus (the teaching methods raise
+    ``DriverError("NOT_SUPPORTED")`` when the served arm lacks them)."""
 
     driver = "arm"
 
@@ -192,6 +225,34 @@ class ZenohArmClient(_ZenohDriverClient):
 
     def stop(self) -> None:
         self._call("stop")
+
+    def _request(self, method: str, make, *args):
+        try:
+            return make(*args)
+        except self._protocol.ProtocolError as exc:
+            raise DriverError("BAD_REQUEST", f"{method}: {exc}") from None
+
+    def ik(self, T_base_tcp: np.ndarray, q_seed: np.ndarray) -> np.ndarray | None:
+        fields = self._request("ik", self._protocol.ik_request, T_base_tcp, q_seed)
+        return self._decode(self._protocol.ik_from_reply, self._call("ik", fields))
+
+    def move_linear(self, T_base_tcp_waypoints: np.ndarray, speed: float, acc: float, blend: float) -> str:
+        fields = self._request("move_linear", self._protocol.move_linear_request, T_base_tcp_waypoints,
+                               speed, acc, blend)
+        reply = self._call("move_linear", fields)
+        return self._decode(lambda r: self._protocol.get_str(r, "motion_id"), reply)
+
+    def set_freedrive(self, on: bool) -> None:
+        if not isinstance(on, bool):
+            raise DriverError("BAD_REQUEST", f"set_freedrive: on must be true or false, got {on!r}")
+        self._call("set_freedrive", {"on": on})
+
+    def start_recording(self, rate_hz: float | None = None) -> None:
+        fields = self._request("start_recording", self._protocol.start_recording_request, rate_hz)
+        self._call("start_recording", fields)
+
+    def stop_recording(self) -> TaughtPath:
+        return self._decode(self._protocol.taught_path_from_msg, self._call("stop_recording"))
 
 
 class ZenohCameraClient(_ZenohDriverClient):
@@ -257,7 +318,7 @@ class Clients:
         for c in (self.arm, self.camera, self.base):
             c.close()
 
-    def __enter__(self) -> "Clients":
+    def __enter__(self) -> Clients:
         return self
 
     def __exit__(self, *exc) -> None:

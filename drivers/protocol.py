@@ -30,12 +30,21 @@ arm/move_joints        q_waypoints (N,6) rad, t_s (N,) s motion_id
 arm/motion_status      motion_id                        status {id, state, progress, error_code,
                                                         error_message}
 arm/stop               -                                -
+arm/ik                 T_base_tcp 4x4 m, q_seed (6,) rad q (6,) rad, or null when unreachable
+arm/move_linear        T_base_tcp_waypoints (N,4,4) m,  motion_id
+                       speed m/s, acc m/s^2, blend m
+arm/set_freedrive      on (true/false)                  -
+arm/start_recording    rate_hz Hz or null (configured)  -
+arm/stop_recording     -                                t (N,) s, T_base_tcp (N,4,4) m, q (N,6) rad
 camera/capture         -                                binary RGB-D frame (:func:`encode_rgbd`)
 base/navigate          T_map_mobile 4x4 m               nav_id
 base/navigation_status nav_id                           status (as arm/motion_status)
 base/cancel            nav_id                           -
 base/pose              -                                T_map_mobile 4x4 m
 ====================== ================================ ==========================================
+
+The arm methods from ``arm/ik`` on are those of ``TeachableArmClient``; a served arm
+that lacks one replies with the error code ``NOT_SUPPORTED`` (the simulated arm does).
 
 Transport: a success reply is a zenoh reply (``Query.reply``, encoding
 ``application/json``, or ``application/octet-stream`` for camera/capture); an error is a
@@ -70,7 +79,8 @@ DRIVERS: tuple[str, ...] = ("base", "arm", "camera", "gripper")
 
 #: Methods of each served driver (the queryables ``drivers.serve`` declares).
 METHODS: dict[str, tuple[str, ...]] = {
-    "arm": ("state", "move_joints", "motion_status", "stop"),
+    "arm": ("state", "move_joints", "motion_status", "stop",
+            "ik", "move_linear", "set_freedrive", "start_recording", "stop_recording"),
     "camera": ("capture",),
     "base": ("navigate", "navigation_status", "cancel", "pose"),
 }
@@ -81,6 +91,7 @@ BAD_REPLY = "BAD_REPLY"          # the reply was malformed (client side)
 DRIVER_ERROR = "DRIVER_ERROR"    # the driver raised an unexpected exception
 TIMEOUT = "TIMEOUT"              # no reply in time
 DRIVER_LOST = "DRIVER_LOST"      # the driver's liveliness token is gone
+NOT_SUPPORTED = "NOT_SUPPORTED"  # the served driver does not implement this method
 
 #: Tolerance for the rigidity check of transforms in messages.
 RIGID_TOL = 1e-6
@@ -371,6 +382,99 @@ def motion_status_from_msg(d: Any) -> MotionStatus:
         codes.append(v)
     return MotionStatus(id=get_str(d, "id"), state=state, progress=progress,
                         error_code=codes[0], error_message=codes[1])
+
+
+# ------------------------------------------------------- teachable arm (optional)
+
+def as_transforms(value: Any, name: str) -> np.ndarray:
+    """(N, 4, 4) finite rigid transforms, N >= 1."""
+    T = as_array(value, name, (None, 4, 4))
+    for i, Ti in enumerate(T):
+        if not is_rigid(Ti, tol=RIGID_TOL):
+            raise ProtocolError(f"field '{name}'[{i}]: not a rigid transform")
+    return T
+
+
+def ik_request(T_base_tcp: np.ndarray, q_seed: np.ndarray) -> dict[str, Any]:
+    """Request fields of ``arm/ik``."""
+    return {"T_base_tcp": as_transform(T_base_tcp, "T_base_tcp").tolist(),
+            "q_seed": as_array(q_seed, "q_seed", (6,)).tolist()}
+
+
+def parse_ik_request(d: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    return get_transform(d, "T_base_tcp"), get_array(d, "q_seed", (6,))
+
+
+def ik_reply(q: np.ndarray | None) -> dict[str, Any]:
+    """Reply fields of ``arm/ik``: ``q`` (6,) or null (unreachable)."""
+    return {"q": None if q is None else as_array(q, "q", (6,)).tolist()}
+
+
+def ik_from_reply(d: dict[str, Any]) -> np.ndarray | None:
+    if _field(d, "q") is None:
+        return None
+    return get_array(d, "q", (6,))
+
+
+def move_linear_request(T_base_tcp_waypoints: np.ndarray, speed: float, acc: float, blend: float) -> dict[str, Any]:
+    """Request fields of ``arm/move_linear``: (N, 4, 4) flange poses, speed m/s, acc m/s^2, blend m."""
+    msg = {"T_base_tcp_waypoints": as_transforms(T_base_tcp_waypoints, "T_base_tcp_waypoints").tolist(),
+           "speed": speed, "acc": acc, "blend": blend}
+    parse_move_linear_request(msg)
+    return msg
+
+
+def parse_move_linear_request(d: dict[str, Any]) -> tuple[np.ndarray, float, float, float]:
+    """``(T (N, 4, 4), speed, acc, blend)``; the driver checks them against its caps."""
+    return (as_transforms(_field(d, "T_base_tcp_waypoints"), "T_base_tcp_waypoints"),
+            get_float(d, "speed"), get_float(d, "acc"), get_float(d, "blend"))
+
+
+def parse_freedrive_request(d: dict[str, Any]) -> tuple[bool]:
+    return (get_bool(d, "on"),)
+
+
+def start_recording_request(rate_hz: float | None) -> dict[str, Any]:
+    msg = {"rate_hz": None if rate_hz is None else rate_hz}
+    parse_start_recording_request(msg)
+    return msg
+
+
+def parse_start_recording_request(d: dict[str, Any]) -> tuple[float | None]:
+    """``(rate_hz,)``; a missing or null rate means the driver's configured rate."""
+    if d.get("rate_hz") is None:
+        return (None,)
+    rate = get_float(d, "rate_hz")
+    if rate <= 0:
+        raise ProtocolError(f"field 'rate_hz': {rate} must be > 0")
+    return (rate,)
+
+
+def taught_path_to_msg(path: Any) -> dict[str, Any]:
+    """Reply fields of ``arm/stop_recording`` from anything with ``t`` (N,),
+    ``T_base_tcp`` (N, 4, 4) and ``q`` (N, 6) (a TaughtPath)."""
+    try:
+        t = as_array(path.t, "t", (None,))
+        T = as_transforms(path.T_base_tcp, "T_base_tcp")
+        q = as_array(path.q, "q", (None, 6))
+    except AttributeError as exc:
+        raise ProtocolError(f"recorded path: {exc}") from None
+    if not (len(t) == len(T) == len(q)):
+        raise ProtocolError(f"recorded path: {len(t)} times, {len(T)} poses, {len(q)} joint rows")
+    return {"t": t.tolist(), "T_base_tcp": T.tolist(), "q": q.tolist()}
+
+
+def taught_path_from_msg(d: dict[str, Any]):
+    """The ``TaughtPath`` of an ``arm/stop_recording`` reply."""
+    from mmpa_bt.path import TaughtPath
+
+    t = get_array(d, "t", (None,))
+    T = as_transforms(_field(d, "T_base_tcp"), "T_base_tcp")
+    q = get_array(d, "q", (None, 6))
+    try:
+        return TaughtPath(t=t, T_base_tcp=T, q=q)
+    except ValueError as exc:
+        raise ProtocolError(f"recorded path: {exc}") from None
 
 
 # --------------------------------------------------------------------- base

@@ -4,7 +4,9 @@
 ``ArmClient`` / ``CameraClient`` / ``BaseClient`` of :mod:`drivers.clients`), one
 queryable per method at ``mmpa/<robot>/<driver>/<method>`` (see :mod:`drivers.protocol`
 for the messages), then the driver's liveliness token ``mmpa/<robot>/<driver>/alive``
-(declared last, so a client that sees the token can reach every method).
+(declared last, so a client that sees the token can reach every method). An arm also
+gets the ``TeachableArmClient`` methods (ik, move_linear, set_freedrive, start_recording,
+stop_recording); a driver object that lacks one replies ``NOT_SUPPORTED`` to it.
 
 Threading: each driver has one worker thread that answers its queries in arrival
 order; every call into any driver of one server holds one shared lock, so drivers that
@@ -57,6 +59,17 @@ class _Method:
 def _late(obj: Any, name: str) -> Callable[..., Any]:
     """Call ``obj.<name>`` looked up at call time (a driver may replace its methods)."""
     return lambda *args: getattr(obj, name)(*args)
+
+
+def _optional(obj: Any, name: str, driver: str) -> Callable[..., Any]:
+    """Like :func:`_late` for a method the driver may lack: NOT_SUPPORTED when it does."""
+    def call(*args: Any) -> Any:
+        fn = getattr(obj, name, None)
+        if not callable(fn):
+            raise DriverError(protocol.NOT_SUPPORTED, f"the {driver} driver ({type(obj).__name__}) "
+                                                      f"does not support {name}()")
+        return fn(*args)
+    return call
 
 
 def _no_args(_req: dict[str, Any]) -> tuple[()]:
@@ -178,6 +191,19 @@ class DriverServer:
                     _str_arg("motion_id"), _late(arm, "motion_status"),
                     lambda s: protocol.encode_ok({"status": protocol.motion_status_to_msg(s)})),
                 protocol.key(r, "arm", "stop"): _Method(_no_args, _late(arm, "stop"), _ok_empty),
+                # TeachableArmClient (optional: NOT_SUPPORTED when the driver lacks the method)
+                protocol.key(r, "arm", "ik"): _Method(
+                    protocol.parse_ik_request, _optional(arm, "ik", "arm"),
+                    lambda q: protocol.encode_ok(protocol.ik_reply(q))),
+                protocol.key(r, "arm", "move_linear"): _Method(
+                    protocol.parse_move_linear_request, _optional(arm, "move_linear", "arm"), _id_reply("motion_id")),
+                protocol.key(r, "arm", "set_freedrive"): _Method(
+                    protocol.parse_freedrive_request, _optional(arm, "set_freedrive", "arm"), _ok_empty),
+                protocol.key(r, "arm", "start_recording"): _Method(
+                    protocol.parse_start_recording_request, _optional(arm, "start_recording", "arm"), _ok_empty),
+                protocol.key(r, "arm", "stop_recording"): _Method(
+                    _no_args, _optional(arm, "stop_recording", "arm"),
+                    lambda p: protocol.encode_ok(protocol.taught_path_to_msg(p))),
             })
         if self.camera is not None:
             self._serve("camera", {
@@ -323,7 +349,7 @@ class DriverServer:
         for worker in self._workers:
             worker.stop()
 
-    def __enter__(self) -> "DriverServer":
+    def __enter__(self) -> DriverServer:
         return self
 
     def __exit__(self, *exc: object) -> None:

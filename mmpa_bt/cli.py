@@ -272,6 +272,9 @@ def driver(kind: DriverKind, robot: Path = typer.Option(..., "--robot", help="ro
         except ValueError as exc:  # configuration errors name file and field
             _err(str(exc))
             raise typer.Exit(2) from None
+        except RuntimeError as exc:  # the device or controller cannot be reached
+            _err(f"{kind.value} driver of robot {cfg.robot_id!r} could not start: {exc}")
+            raise typer.Exit(1) from None
         try:
             with serve_drivers(session, cfg.robot_id, **{kind.value: impl}):
                 print(f"{kind.value} driver of robot {cfg.robot_id!r} served; Ctrl-C to stop")

@@ -214,7 +214,6 @@ def run_task(task_path: Path, cfg, *, out_dir: Path | None, sim_options=None,
     from mmpa_bt.bundle import BundleError, load_bundle
     from mmpa_bt.connection import connect_robot
     from mmpa_bt.kinematics import kinematics_for
-    from mmpa_bt.planning import JointLimits
     from mmpa_bt.taskfile import load_task
     from mmpa_bt.tree import build_tree
 
@@ -237,7 +236,7 @@ def run_task(task_path: Path, cfg, *, out_dir: Path | None, sim_options=None,
         ctx = RobotContext(arm=arm, camera=conn.clients.camera, base=conn.clients.base,
                            kinematics=kinematics_for(cfg.arm_model), bundle=bundle,
                            T_tcp_camera=cfg.T_tcp_camera, named_poses=cfg.named_pose_arrays(),
-                           limits=JointLimits.ur5e(), registration_config=registration_config,
+                           limits=joint_limits_for(cfg), registration_config=registration_config,
                            on_event=printer.event)
         root = build_tree(spec, ctx)
         printer.beta = _ipe_beta(spec)
@@ -278,3 +277,18 @@ def _ipe_beta(spec) -> int | None:
         if node.type == "retry" and any(child.type == "ipe" for child in node.children):
             return int(node.params.attempts)
     return None
+
+
+def joint_limits_for(cfg):
+    """The planner's joint limits: the arm model's, capped by a real arm driver's configured
+    speed and acceleration caps (so that a plan is never refused by the driver's checks)."""
+    from mmpa_bt.planning import JointLimits
+
+    limits = JointLimits.ur5e()
+    ur = cfg.ur or {}
+    if "max_joint_speed_rad_s" in ur or "max_joint_acc_rad_s2" in ur:
+        limits = JointLimits(
+            position=limits.position,
+            velocity=np.minimum(limits.velocity, float(ur.get("max_joint_speed_rad_s", np.inf))),
+            acceleration=np.minimum(limits.acceleration, float(ur.get("max_joint_acc_rad_s2", np.inf))))
+    return limits

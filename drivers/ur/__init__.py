@@ -1,0 +1,7 @@
+"""UR arm driver through ur_rtde (DESIGN.md §8): :class:`drivers.ur.driver.URArm`.
+
+``config`` validates the robot config's ``ur`` section, ``poses`` converts UR poses
+``[x, y, z, rx, ry, rz]`` (the only place they exist, DESIGN.md §3), ``checks`` holds the
+pure pre-motion checks (timing, caps, workspace envelope). ur_rtde is imported only when a
+real connection is made, so the fakes of the tests need no controller.
+"""

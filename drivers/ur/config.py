@@ -1,0 +1,140 @@
+"""The ``ur`` section of a real robot's config (configs/robots/*.yaml), validated.
+
+Units: metres, seconds, radians; speeds and accelerations are caps the driver enforces
+before any motion command is sent (a request above a cap is refused, never slowed down).
+The workspace envelope is an axis-aligned box in the arm-base frame that every commanded
+TCP (flange) position must lie in.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+__all__ = ["URConfig", "URConfigError", "WorkspaceBox", "ur_config_from_robot_config"]
+
+
+class URConfigError(ValueError):
+    """The ``ur`` section is missing or invalid; the text is ``<file>: ur.<field>: message``."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def _xyz(v: list[float]) -> list[float]:
+    if len(v) != 3 or not all(np.isfinite(v)):
+        raise ValueError("expected [x, y, z] in metres, 3 finite numbers")
+    return v
+
+
+class WorkspaceBox(_Strict):
+    """Axis-aligned box in the arm-base frame (m): ``min_xyz_m <= p <= max_xyz_m``."""
+
+    min_xyz_m: list[float]
+    max_xyz_m: list[float]
+
+    @field_validator("min_xyz_m", "max_xyz_m")
+    @classmethod
+    def _three(cls, v: list[float]) -> list[float]:
+        return _xyz(v)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> WorkspaceBox:
+        if any(lo >= hi for lo, hi in zip(self.min_xyz_m, self.max_xyz_m)):
+            raise ValueError("min_xyz_m must be below max_xyz_m on every axis")
+        return self
+
+    def contains(self, p_base: np.ndarray) -> bool:
+        """True when the point (3,) m lies inside the box (boundary included)."""
+        p = np.asarray(p_base, dtype=float)
+        return bool(np.all(p >= np.asarray(self.min_xyz_m)) and np.all(p <= np.asarray(self.max_xyz_m)))
+
+
+class URConfig(_Strict):
+    """ur_rtde connection, freshness, envelope, caps and timing of the UR arm driver."""
+
+    #: controller address (IP or host name) of the RTDE control and receive interfaces
+    host: str = Field(min_length=1)
+    #: RTDE rate (Hz) of both interfaces; also the servoJ streaming and monitoring rate
+    #: (e-Series: up to 500, CB3: 125)
+    frequency_hz: float = Field(default=125.0, gt=0, le=500)
+    #: the receive timestamp must have advanced within this many seconds (stale data -> no motion)
+    freshness_s: float = Field(default=0.1, gt=0, le=5.0)
+    #: every commanded TCP position (flange, base frame) must lie in this box
+    workspace: WorkspaceBox
+    #: per-joint speed / acceleration caps for joint motions (rad/s, rad/s^2)
+    max_joint_speed_rad_s: float = Field(gt=0, le=3.14)
+    max_joint_acc_rad_s2: float = Field(gt=0, le=40.0)
+    #: TCP speed / acceleration caps for linear motions (m/s, m/s^2)
+    max_tcp_speed_m_s: float = Field(gt=0, le=3.0)
+    max_tcp_acc_m_s2: float = Field(gt=0, le=150.0)
+    #: largest blend radius accepted by move_linear (m)
+    max_blend_m: float = Field(default=0.02, ge=0, le=2.0)
+    #: default path recording rate for teaching (Hz), and the longest recording (s)
+    recording_rate_hz: float = Field(default=20.0, gt=0)
+    max_recording_s: float = Field(default=600.0, gt=0)
+    #: how far the first waypoint (t = 0) may be from the current joints (rad)
+    start_tolerance_rad: float = Field(default=0.01, gt=0, le=0.2)
+    #: a joint motion succeeds when every joint is within this of the last waypoint (rad) ...
+    goal_tolerance_rad: float = Field(default=0.005, gt=0, le=0.2)
+    #: ... and a linear motion when the TCP is within this of the last pose (m)
+    goal_tolerance_m: float = Field(default=0.002, gt=0, le=0.05)
+    #: time allowed after the last setpoint to settle within the goal tolerance (s)
+    settle_timeout_s: float = Field(default=2.0, gt=0)
+    #: servoJ look-ahead (s, ur_rtde range 0.03..0.2) and proportional gain (100..2000)
+    servo_lookahead_s: float = Field(default=0.1, ge=0.03, le=0.2)
+    servo_gain: float = Field(default=300.0, ge=100, le=2000)
+    #: deceleration of a stop: joints (stopJ, rad/s^2) and tool (stopL / servoStop, m/s^2)
+    stop_joint_acc_rad_s2: float = Field(default=2.0, gt=0, le=40.0)
+    stop_tool_acc_m_s2: float = Field(default=10.0, gt=0, le=150.0)
+    #: the arm counts as moving while any joint turns faster than this (rad/s)
+    moving_speed_rad_s: float = Field(default=0.01, gt=0)
+    #: joint position limits (6 rows [min, max], rad); default: the arm model's
+    joint_limits_rad: list[list[float]] | None = None
+
+    @field_validator("joint_limits_rad")
+    @classmethod
+    def _limits(cls, v: list[list[float]] | None) -> list[list[float]] | None:
+        if v is None:
+            return v
+        arr = np.asarray(v, dtype=float) if all(isinstance(r, list) and len(r) == 2 for r in v) else None
+        if arr is None or arr.shape != (6, 2) or not np.all(np.isfinite(arr)) or np.any(arr[:, 0] >= arr[:, 1]):
+            raise ValueError("expected 6 rows [min, max] (rad) with min < max")
+        return v
+
+    @model_validator(mode="after")
+    def _rates(self) -> URConfig:
+        if self.recording_rate_hz > self.frequency_hz:
+            raise ValueError(f"recording_rate_hz {self.recording_rate_hz} exceeds frequency_hz {self.frequency_hz}")
+        return self
+
+
+def ur_config_from_robot_config(cfg: Any) -> URConfig:
+    """Validate ``cfg.ur`` (a RobotConfig's raw dict). Raises :class:`URConfigError` naming
+    ``<robot config file>: ur.<field>: message`` for every problem."""
+    source = getattr(cfg, "source", None)
+    where = str(source) if source is not None else "<robot config>"
+    raw = getattr(cfg, "ur", None)
+    if raw is None:
+        raise URConfigError(f"{where}: ur: missing section (a real UR arm needs host, workspace and speed caps)")
+    if not isinstance(raw, dict):
+        raise URConfigError(f"{where}: ur: expected a mapping")
+    try:
+        return URConfig.model_validate(raw)
+    except ValidationError as exc:
+        lines = []
+        for e in exc.errors():
+            loc = ".".join(str(x) for x in e["loc"])
+            lines.append(f"{where}: ur{'.' + loc if loc else ''}: {e['msg']}")
+        raise URConfigError("\n".join(lines)) from None
+
