@@ -21,6 +21,7 @@ if TYPE_CHECKING:  # heavy or not-needed-at-import modules
     from mmpa_bt.kinematics import URKinematics
     from mmpa_bt.planning import JointLimits
     from mmpa_bt.registration import RegistrationConfig, RegistrationResult
+    from mmpa_bt.registration_prepare import PreparedReference
 
 #: ``register(source, target, init_T_target_source=None, config=None) -> RegistrationResult``
 RegisterFn = Callable[..., "RegistrationResult"]
@@ -34,6 +35,8 @@ class RobotContext:
 
     ``register_fn`` defaults to :func:`mmpa_bt.registration.register` (imported when first
     used, so building a tree does not load open3d); tests inject a fake.
+    ``prepared_reference``: the taught reference prepared for registration once per run
+    (built by :meth:`registration_target` on first use, from the bundle's cache when valid).
     """
 
     arm: ArmClient
@@ -48,6 +51,7 @@ class RobotContext:
     on_event: EventSink | None = None
     register_fn: RegisterFn | None = None
     clock: Callable[[], float] = field(default=time.monotonic)
+    prepared_reference: "PreparedReference | None" = None
 
     def __post_init__(self) -> None:
         self.T_tcp_camera = np.asarray(self.T_tcp_camera, dtype=float)
@@ -55,12 +59,24 @@ class RobotContext:
             raise ValueError(f"T_tcp_camera: expected a 4x4 transform, got shape {self.T_tcp_camera.shape}")
         self.named_poses = {name: np.asarray(q, dtype=float).reshape(6) for name, q in self.named_poses.items()}
 
-    def register(self, source: Any, target: Any, config: "RegistrationConfig | None" = None) -> "RegistrationResult":
+    def register(self, source: Any, target: Any, config: "RegistrationConfig | None" = None,
+                 init_T_target_source: np.ndarray | None = None) -> "RegistrationResult":
         """Register ``source`` (current capture, camera k) against ``target`` (reference, camera 0)."""
         fn = self.register_fn
         if fn is None:
             from mmpa_bt.registration import register as fn
-        return fn(source=source, target=target, config=config)
+        return fn(source=source, target=target, init_T_target_source=init_T_target_source, config=config)
+
+    def registration_target(self) -> Any:
+        """What to register against: the prepared reference for the real registration
+        (prepared once, cached in the bundle), the taught cloud itself for an injected one."""
+        if self.register_fn is not None:
+            return self.bundle.reference
+        if self.prepared_reference is None:
+            from mmpa_bt.registration_cache import prepared_reference_for
+
+            self.prepared_reference = prepared_reference_for(self.bundle, self.registration_config)
+        return self.prepared_reference
 
     def emit(self, event: dict) -> None:
         """Send one progress event to ``on_event`` (no-op when there is no sink)."""

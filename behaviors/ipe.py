@@ -165,7 +165,11 @@ class IPEIteration(RobotBehaviour):
         valid = frame.valid_count()
         if valid == 0:
             return _Capture(0, None, time.perf_counter() - t0)
-        result = self.ctx.register(frame, self.ctx.bundle.reference, config=self.ctx.registration_config)
+        # The camera was sent where it should see what it saw at teaching: the predicted camera
+        # offset is the identity. It is a guess that registration evaluates (and replaces by its
+        # global stage when it does not explain the data), not a fallback.
+        result = self.ctx.register(frame, self.ctx.registration_target(), config=self.ctx.registration_config,
+                                   init_T_target_source=np.eye(4))
         return _Capture(valid, result, time.perf_counter() - t0)
 
     def _abandon_worker(self) -> None:
@@ -189,13 +193,17 @@ class IPEIteration(RobotBehaviour):
             return self.fail(Reason.SENSOR_FAULT, f"iteration {k}: the camera returned an empty frame (no depth)")
         result = capture.result
         register_s = float(getattr(result, "seconds", capture.wall_s))
+        if getattr(result, "degenerate", False):      # before `converged`: a degenerate result is not converged
+            weak = "; ".join(getattr(result, "weak_directions", []) or [])
+            self.emit("ipe_iteration", k=k, converged=False, fitness=float(result.fitness),
+                      register_s=register_s, failure=result.failure, degenerate=True)
+            return self.fail(Reason.IPE_DEGENERATE,
+                             f"iteration {k}: registration is degenerate (the view does not constrain all 6 DoF"
+                             + (f": {weak})" if weak else ")"))
         if not result.converged:
             self.emit("ipe_iteration", k=k, converged=False, fitness=float(result.fitness),
                       register_s=register_s, failure=result.failure)
             return self.fail(Reason.IPE_REGISTRATION_FAILED, f"iteration {k}: registration failed: {result.failure}")
-        if getattr(result, "degenerate", False):
-            return self.fail(Reason.IPE_DEGENERATE,
-                             f"iteration {k}: registration is degenerate (the view does not constrain all 6 DoF)")
         dT_C = camera_offset_from_registration(np.asarray(result.T_target_source, dtype=float))
         T_base_camera_k = self.ctx.kinematics.fk(self.q_capture) @ self.ctx.T_tcp_camera
         dT_B = update_base_offset(T_base_camera_k, dT_C, self.T_base_camera_0)

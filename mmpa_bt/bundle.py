@@ -6,7 +6,13 @@ A bundle is a directory ``<task>.bundle/`` holding
   ``T_tcp_camera`` used at teaching, camera intrinsics, and the sha256 of every data file;
 - ``reference.ply``: the taught coloured cloud in the camera frame (binary PLY, metres);
 - ``path.csv``: one row per sample: ``t`` (s), ``T_base_tcp`` as x y z qx qy qz qw (m),
-  joints q1..q6 (rad), and a tool event (empty, ``open``, ``close``).
+  joints q1..q6 (rad), and a tool event (empty, ``open``, ``close``);
+- optionally ``reference_rgbd.npz``: the reference RGB-D frame (``color`` uint8 HxWx3,
+  ``depth`` float32 HxW m, ``intrinsics`` fx fy cx cy width height), so that registration can
+  use the image (listed in ``files`` with its sha256 like the others; older bundles lack it);
+- optionally ``cache/``: derived data (the prepared registration reference,
+  mmpa_bt.registration_cache), keyed by the sha256 of the files it derives from, never
+  listed in ``files``, rebuilt when missing or stale.
 
 Writing goes to a temporary sibling directory that is renamed into place, so an
 interrupted teach leaves the old bundle or the new one, never a half-written one.
@@ -32,7 +38,7 @@ from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 
 from mmpa_bt.geometry import T_from_xyz_quat, is_rigid, xyz_quat_from_T
 from mmpa_bt.path import TaughtPath
-from mmpa_bt.rgbd import Intrinsics
+from mmpa_bt.rgbd import Intrinsics, RGBDFrame
 
 if TYPE_CHECKING:
     import open3d as o3d
@@ -40,7 +46,9 @@ if TYPE_CHECKING:
 FORMAT_VERSION = 1
 MANIFEST = "bundle.yaml"
 REFERENCE = "reference.ply"
+REFERENCE_FRAME = "reference_rgbd.npz"
 PATH = "path.csv"
+CACHE_DIR = "cache"
 PATH_COLUMNS = ["t", "x", "y", "z", "qx", "qy", "qz", "qw", "q1", "q2", "q3", "q4", "q5", "q6", "tool"]
 
 
@@ -120,6 +128,12 @@ class Bundle:
     intrinsics: Intrinsics
     reference: "o3d.geometry.PointCloud"
     path: TaughtPath
+    #: the RGB-D frame the reference was made from (None in bundles without reference_rgbd.npz)
+    reference_frame: RGBDFrame | None = None
+    #: the directory it was loaded from (None when built in memory); home of ``cache/``
+    source_dir: Path | None = None
+    #: sha256 per data file as listed in the manifest (filled by load_bundle)
+    file_sha256: dict[str, str] | None = None
 
     @property
     def T_base_camera_sampling(self) -> np.ndarray:
@@ -254,14 +268,45 @@ def load_bundle(bundle_dir: str | os.PathLike[str]) -> Bundle:
     if not reference.has_points():
         raise BundleError(f"{ref_path}: no points")
     path = path_from_csv((bundle_dir / PATH).read_text(), where=str(bundle_dir / PATH))
+    frame = None
+    if REFERENCE_FRAME in m.files:
+        frame = read_reference_frame(bundle_dir / REFERENCE_FRAME)
     return Bundle(
         task=m.task, robot_id=m.robot_id, arm_model=m.arm_model, created=m.created,
         T_map_mobile=np.asarray(m.T_map_mobile), sampling_q=np.asarray(m.sampling_pose.q),
         T_base_tcp_sampling=np.asarray(m.sampling_pose.T_base_tcp),
         T_tcp_camera=np.asarray(m.T_tcp_camera),
         intrinsics=Intrinsics(**m.camera_intrinsics.model_dump()),
-        reference=reference, path=path,
+        reference=reference, path=path, reference_frame=frame, source_dir=bundle_dir.resolve(),
+        file_sha256={name: entry.sha256 for name, entry in m.files.items()},
     )
+
+
+def write_reference_frame(frame: RGBDFrame, path: Path) -> None:
+    """Write the reference RGB-D frame as ``reference_rgbd.npz`` (uncompressed arrays)."""
+    frame.validate()
+    K = frame.intrinsics
+    with open(path, "wb") as f:
+        np.savez(f, color=frame.color, depth=frame.depth,
+                 intrinsics=np.array([K.fx, K.fy, K.cx, K.cy, K.width, K.height], dtype=np.float64))
+
+
+def read_reference_frame(path: Path) -> RGBDFrame:
+    """Read ``reference_rgbd.npz``; ``BundleError`` naming the file and field when malformed."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            color, depth, k = z["color"], z["depth"], z["intrinsics"]
+    except (OSError, ValueError, KeyError) as exc:
+        raise BundleError(f"{path}: not a reference frame: {exc}") from None
+    if k.shape != (6,):
+        raise BundleError(f"{path}: intrinsics: expected 6 numbers fx fy cx cy width height, got shape {k.shape}")
+    frame = RGBDFrame(color=color, depth=depth, intrinsics=Intrinsics(fx=float(k[0]), fy=float(k[1]), cx=float(k[2]),
+                                                                    cy=float(k[3]), width=int(k[4]), height=int(k[5])))
+    try:
+        frame.validate()
+    except ValueError as exc:
+        raise BundleError(f"{path}: {exc}") from None
+    return frame
 
 
 # ---------------------------------------------------------------- saving
@@ -281,6 +326,10 @@ def save_bundle(bundle: Bundle, bundle_dir: str | os.PathLike[str]) -> Path:
         if not o3d.io.write_point_cloud(str(ref_path), bundle.reference, write_ascii=False):
             raise OSError(f"{ref_path}: open3d could not write the cloud")
         (tmp / PATH).write_text(path_to_csv(bundle.path))
+        data_files = [REFERENCE, PATH]
+        if bundle.reference_frame is not None:
+            write_reference_frame(bundle.reference_frame, tmp / REFERENCE_FRAME)
+            data_files.append(REFERENCE_FRAME)
         manifest = {
             "format_version": FORMAT_VERSION,
             "task": bundle.task,
@@ -292,7 +341,7 @@ def save_bundle(bundle: Bundle, bundle_dir: str | os.PathLike[str]) -> Path:
                               "T_base_tcp": np.asarray(bundle.T_base_tcp_sampling).tolist()},
             "T_tcp_camera": np.asarray(bundle.T_tcp_camera).tolist(),
             "camera_intrinsics": bundle.intrinsics.to_dict(),
-            "files": {name: {"sha256": sha256_file(tmp / name)} for name in (REFERENCE, PATH)},
+            "files": {name: {"sha256": sha256_file(tmp / name)} for name in data_files},
         }
         _Manifest.model_validate(manifest)  # never write a bundle we could not load
         (tmp / MANIFEST).write_text(yaml.safe_dump(manifest, sort_keys=False))

@@ -1,32 +1,37 @@
-"""Coloured point-cloud global registration (paper, Methodology, IPE part II).
+"""Coloured global registration that is fast, accurate and says when it cannot see (issue 3).
 
-``register(source, target)`` estimates ``T_target_source``: the rigid transform that
-brings points of the *source* cloud (the current capture, camera k) into the frame of
-the *target* cloud (the taught reference, camera 0): ``p_target = T_target_source @ p_source``.
-Both clouds are expected in their own camera optical frame (x right, y down, z forward,
-metres), which is what :func:`mmpa_bt.rgbd.frame_to_cloud` produces: depth cropping uses
-``z`` and normals are oriented toward the origin (the camera centre).
+``register(source, target)`` estimates ``T_target_source``: the rigid transform that brings
+points of the *source* (the current capture, camera k) into the frame of the *target* (the
+taught reference, camera 0): ``p_target = T_target_source @ p_source``. Inputs are
+:class:`~mmpa_bt.rgbd.RGBDFrame`, coloured or colourless Open3D clouds in their camera optical
+frame (x right, y down, z forward, metres), or, for the target, a
+:class:`~mmpa_bt.registration_prepare.PreparedReference` made once by :func:`prepare_reference`.
 
-Pipeline (each stage timed in ``RegistrationResult.stages``):
+Pipeline (seconds per stage in ``RegistrationResult.stages``):
 
-1. ``preprocess``: drop non-finite points, crop to ``0 < z <= max_depth_m``, voxel
-   downsample once per scale, estimate normals (oriented toward the camera).
-2. ``features``: FPFH features on the clouds downsampled at ``global_voxel_m``.
-3. ``global``: coarse alignment by Fast Global Registration (FGR) on FPFH matches.
-   When ``init_T_target_source`` is given and already fits well at the coarsest ICP
-   scale, ``features`` and ``global`` are skipped (their stage time is 0.0). When
-   both an init and an FGR result exist, the one that fits better is kept.
-4. ``icp``: multi-scale coloured ICP (Park et al. 2017), coarse to fine, from the
-   coarse result; point-to-plane ICP when ``colored`` is off or a cloud has no colour.
+1. ``prepare``: the target's voxel levels, normals, colour gradients, FPFH, KD-trees and
+   image features (0 when a prepared reference is passed; its one-off cost is
+   ``PreparedReference.seconds``). Voxel sizes follow the data: the finest is
+   ``max(voxel_per_depth * median depth, min_spacing_factor * point spacing)``.
+2. ``preprocess``: the source, cheaply: a pixel stride from the voxel and the depth, one voxel
+   grid per level, seeded caps on the point count.
+3. ``init``: the given ``init_T_target_source`` refined at the coarsest level; when it then
+   explains the data (score >= ``init_accept_score``) the global stage is skipped.
+4. ``global``: FPFH + FGR (geometric); the image stage (ORB keypoints lifted to 3D, RANSAC)
+   when the target is flat (geometrically unreliable) or FGR scores low, and both frames
+   have images. Each candidate is refined at the coarsest level and scored; the best wins.
+5. ``icp``: the remaining levels of coloured point-to-plane ICP (Gauss-Newton, early exit).
+6. ``verdict``: overlap (fitness or target coverage), colour agreement, fitness collapse
+   between scales, and the conditioning of the information matrix.
 
-Outcomes are result objects, not exceptions: a result with ``converged=False`` carries
-a human-readable ``failure``. ``T_target_source`` is ``None`` when no estimate exists
-(empty input, too few points, global stage failed); it is never silently replaced by
-the identity. A low final fitness keeps the estimate (for diagnosis) but
-``converged=False``. ``ValueError`` is raised only for programmer errors (wrong input
-type, malformed init).
+The score of a transform is the fraction of source points (second level) that have a target
+point within the level's correspondence distance and, for coloured data, agree in colour.
 
-Open3D is imported lazily so that importing this module stays cheap.
+Outcomes are result objects: ``converged=False`` with a ``failure`` text when the estimate is
+not trustworthy; ``degenerate=True`` (and ``converged=False``) when the overlap is fine but the
+view does not constrain all six degrees of freedom (``weak_directions`` names them).
+``T_target_source`` is ``None`` when there is no estimate; it is never silently the identity.
+``ValueError`` only for programmer errors (wrong input type, malformed init or config).
 """
 
 from __future__ import annotations
@@ -39,124 +44,104 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from mmpa_bt.rgbd import RGBDFrame, frame_to_cloud
+from mmpa_bt.rgbd import RGBDFrame, frame_points
 
 if TYPE_CHECKING:
-    import open3d as o3d
+    from mmpa_bt.registration_prepare import Level, PreparedReference
 
-__all__ = ["ICPScale", "RegistrationConfig", "RegistrationResult", "register"]
+__all__ = ["RegistrationConfig", "RegistrationResult", "register", "prepare_reference", "as_points", "STAGES"]
 
-STAGES = ("preprocess", "features", "global", "icp")
-
-
-def _o3d() -> Any:
-    import open3d as o3d
-
-    return o3d
-
-
-class ICPScale(BaseModel):
-    """One level of the multi-scale ICP: voxel size (m) and iteration budget."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    voxel_m: float = Field(gt=0)
-    max_iterations: int = Field(gt=0)
+STAGES = ("prepare", "preprocess", "init", "global", "icp", "verdict")
 
 
 class RegistrationConfig(BaseModel):
-    """Parameters of :func:`register`. Lengths in metres; ``*_factor`` are multiples of a voxel.
-
-    Defaults suit the demo wrist camera looking at a workbench from 0.5-1.2 m. For
-    room-scale data (median depth of metres) either pass larger voxels or set
-    ``scale_to_median_depth``: every length (voxels) is then multiplied by
-    ``max(1, median_depth / reference_depth_m)``, the median depth being that of the
-    cropped target cloud.
-    """
+    """Parameters of :func:`register`. Lengths in metres; ``*_factor`` are multiples of a voxel."""
 
     model_config = ConfigDict(extra="forbid")
 
-    # preprocessing
-    max_depth_m: float = Field(3.0, gt=0, description="points with z beyond this are dropped")
-    frame_stride: int = Field(1, ge=1, description="pixel stride when an RGBDFrame is converted")
-    min_points: int = Field(200, ge=3, description="fewer points after downsampling -> failed")
+    # input
+    max_depth_m: float = Field(4.0, gt=0, description="points with z beyond this are dropped")
+    frame_stride: int | None = Field(None, ge=1, description="pixel stride for an RGBDFrame source; None: derived")
+    min_points: int = Field(200, ge=3, description="fewer usable points -> failed")
+    # scale (derived from the data unless voxel_m is given)
+    voxel_m: float | None = Field(None, gt=0, description="finest ICP voxel; None: derived from depth and density")
+    voxel_per_depth: float = Field(0.0065, gt=0, description="finest voxel / median target depth")
+    min_spacing_factor: float = Field(2.0, gt=0, description="finest voxel >= this x median point spacing")
+    level_factors: list[float] = Field(default_factory=lambda: [4.0, 2.0, 1.0], min_length=1,
+                                       description="ICP levels, coarse to fine, as multiples of voxel_m")
+    level_iterations: list[int] = Field(default_factory=lambda: [30, 20, 15], min_length=1)
+    level_max_points: list[int] = Field(default_factory=lambda: [1500, 3000, 6000], min_length=1,
+                                        description="source points kept per level (seeded sample)")
+    icp_distance_factor: float = Field(1.5, gt=0, description="correspondence distance / level voxel")
+    lambda_geometric: float = Field(0.968, ge=0, le=1, description="weight of the geometric term (Park et al.)")
+    icp_tolerance: float = Field(1e-5, gt=0, description="finest level: stop when an update is below this (rad, m)")
+    coarse_tolerance: float = Field(1e-4, gt=0, description="coarser levels: stop when an update is below this")
+    colored: bool = Field(True, description="False -> point-to-plane only (also when a cloud has no colour)")
     normal_radius_factor: float = Field(2.0, gt=0)
     normal_max_nn: int = Field(30, gt=0)
-    scale_to_median_depth: bool = False
-    reference_depth_m: float = Field(0.8, gt=0)
-    # global stage (FPFH + FGR)
-    global_voxel_m: float = Field(0.015, gt=0)
+    # init and global stages
+    init_accept_score: float = Field(0.5, ge=0, le=1, description="init score at or above this skips the global stage")
+    global_voxel_factor: float = Field(3.0, gt=0, description="FPFH voxel / voxel_m")
     fpfh_radius_factor: float = Field(5.0, gt=0)
     fpfh_max_nn: int = Field(100, gt=0)
     fgr_distance_factor: float = Field(0.5, gt=0, description="FGR max correspondence distance / global voxel")
     fgr_iterations: int = Field(64, gt=0)
     fgr_tuple_scale: float = Field(0.95, gt=0, le=1)
     fgr_max_tuples: int = Field(1000, gt=0)
-    init_accept_fitness: float = Field(
-        0.6, ge=0, le=1,
-        description="an init fitting at least this well at the coarsest ICP scale skips the global stage",
-    )
-    # local stage (multi-scale ICP)
-    icp_scales: list[ICPScale] = Field(
-        default_factory=lambda: [
-            ICPScale(voxel_m=0.02, max_iterations=50),
-            ICPScale(voxel_m=0.01, max_iterations=30),
-            ICPScale(voxel_m=0.005, max_iterations=20),
-        ],
-        min_length=1,
-        description="coarse to fine",
-    )
-    icp_distance_factor: float = Field(1.5, gt=0, description="ICP max correspondence distance / scale voxel")
-    lambda_geometric: float = Field(0.968, ge=0, le=1, description="coloured ICP weight of the geometric term")
-    relative_fitness: float = Field(1e-6, gt=0)
-    relative_rmse: float = Field(1e-6, gt=0)
-    colored: bool = Field(True, description="False -> point-to-plane ICP (also used when a cloud has no colour)")
+    planar_eigenvalue: float = Field(0.02, ge=0, description="target geometric min eigenvalue below this -> "
+                                                             "geometry unreliable: image stage first, colour at the finest level")
+    fine_colored: bool = Field(False, description="colour term at the finest level even when the geometry is well "
+                                                  "conditioned (it is always used on flat targets)")
+    image_features: bool = Field(True, description="use the colour images (ORB) when both sides have one")
+    orb_features: int = Field(1500, gt=0)
+    orb_ratio: float = Field(0.8, gt=0, le=1)
+    image_min_inliers: int = Field(12, ge=3)
+    image_ransac_iterations: int = Field(400, gt=0)
+    image_inlier_factor: float = Field(3.0, gt=0, description="RANSAC inlier distance / voxel_m")
     # verdict
     min_fitness: float = Field(
         0.3, ge=0, le=1,
-        description="overlap below this -> converged False; overlap is the larger of the source-side "
-                    "fitness and the target coverage, so a wide view that contains the taught scene passes")
+        description="overlap below this -> failed; overlap is the larger of the source-side fitness and "
+                    "the target coverage, so a wide view that contains the taught scene passes")
     min_color_coverage: float = Field(
         0.2, ge=0, le=1,
-        description="coloured clouds: fraction of target points with a source point within the finest "
-                    "correspondence distance AND a colour within color_tolerance; below -> converged False "
-                    "(a plane of another colour, e.g. the floor, slid onto the scene)")
+        description="coloured: fraction of target points with a source point within the finest distance AND "
+                    "a colour within color_tolerance; below -> failed (e.g. the floor slid onto the scene)")
     color_tolerance: float = Field(0.15, gt=0, description="RGB distance (colours in [0, 1]) of a colour match")
-    compute_information: bool = True
+    fitness_collapse_ratio: float = Field(0.5, ge=0, le=1,
+                                          description="finest fitness below this x coarsest fitness -> failed")
+    degenerate_eigenvalue: float = Field(6e-3, ge=0, description="normalised information eigenvalue below this "
+                                                                  "-> that direction is weak (degenerate)")
+    color_information_weight: float = Field(4.0, ge=0, description="weight of the colour part of the "
+                                                                    "normalised information (degeneracy test)")
     seed: int = 0
 
     @model_validator(mode="after")
-    def _check_scales(self) -> "RegistrationConfig":
-        voxels = [s.voxel_m for s in self.icp_scales]
-        if any(b > a for a, b in zip(voxels, voxels[1:])):
-            raise ValueError(f"icp_scales must go coarse to fine (non-increasing voxel_m), got {voxels}")
+    def _check_levels(self) -> "RegistrationConfig":
+        f = self.level_factors
+        if any(b > a for a, b in zip(f, f[1:])):
+            raise ValueError(f"level_factors must go coarse to fine (non-increasing), got {f}")
+        if not (len(self.level_iterations) == len(self.level_max_points) == len(f)):
+            raise ValueError("level_factors, level_iterations and level_max_points must have the same length")
+        if any(v <= 0 for v in f) or any(v <= 0 for v in self.level_iterations + self.level_max_points):
+            raise ValueError("level factors, iterations and point caps must be positive")
         return self
-
-    def scaled(self, factor: float) -> "RegistrationConfig":
-        """A copy with every voxel size multiplied by ``factor`` (> 0)."""
-        if not factor > 0:
-            raise ValueError(f"scale factor must be > 0, got {factor}")
-        return self.model_copy(update={
-            "global_voxel_m": self.global_voxel_m * factor,
-            "icp_scales": [ICPScale(voxel_m=s.voxel_m * factor, max_iterations=s.max_iterations)
-                           for s in self.icp_scales],
-        })
 
 
 @dataclass
 class RegistrationResult:
     """Outcome of :func:`register`.
 
-    ``T_target_source`` (4x4) maps source points into the target frame, or is ``None``
-    when there is no estimate. ``fitness`` is the fraction of (finest-scale) source
-    points with a target point within the finest ICP correspondence distance;
-    ``inlier_rmse`` (m) their RMS distance. ``failure`` says why ``converged`` is
-    False. ``seconds`` is the total wall time, ``stages`` the seconds per stage.
-    ``information`` is the 6x6 information matrix at the finest scale (or None).
-    ``used_global`` says whether FGR produced the coarse estimate that ICP started from.
-    ``target_coverage`` is the fraction of finest-scale target points with a source point
-    within the finest correspondence distance; ``color_coverage`` the fraction that also
-    agree in colour (None for colourless registration).
+    ``T_target_source`` (4x4) maps source points into the target frame, or ``None`` when there
+    is no estimate. ``fitness``: fraction of finest-level source points with a target point
+    within the finest correspondence distance; ``inlier_rmse`` (m) their RMS distance.
+    ``converged`` False -> ``failure`` says why. ``degenerate``: the view does not constrain
+    all 6 DoF (``weak_directions``, target camera frame). ``information``: 6x6 Gauss-Newton
+    information at the estimate (rotation first, as Open3D; about the target frame origin).
+    ``seconds`` total wall time, ``stages`` seconds per stage. ``global_method``: None (init
+    accepted), ``"fgr"`` or ``"image"``. ``target_coverage``: fraction of finest target points
+    with a source point within the finest distance; ``color_coverage`` those agreeing in
+    colour (None when colourless). ``eigenvalues``: the normalised information's spectrum.
     """
 
     T_target_source: np.ndarray | None
@@ -167,48 +152,41 @@ class RegistrationResult:
     seconds: float
     stages: dict[str, float] = field(default_factory=lambda: {s: 0.0 for s in STAGES})
     information: np.ndarray | None = None
+    degenerate: bool = False
+    weak_directions: list[str] = field(default_factory=list)
+    eigenvalues: np.ndarray | None = None
     used_global: bool = False
+    global_method: str | None = None
     colored: bool = False
     target_coverage: float = 0.0
     color_coverage: float | None = None
+    voxel_m: float | None = None
+    init_score: float | None = None
+    candidates: dict[str, float] = field(default_factory=dict)
 
 
 # --------------------------------------------------------------------------- inputs
 
 
-def _as_cloud(x: Any, name: str, cfg: RegistrationConfig) -> "o3d.geometry.PointCloud":
-    """An RGBDFrame or an Open3D cloud -> Open3D cloud (camera frame). Wrong type -> ValueError."""
-    o3d = _o3d()
+def _open3d_message(exc: BaseException) -> str:
+    """An Open3D exception's text without terminal colour codes."""
+    return re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).strip()
+
+
+def as_points(x: Any, name: str, cfg: RegistrationConfig, stride: int = 1) -> tuple[np.ndarray, np.ndarray | None]:
+    """RGBDFrame or Open3D cloud -> (points (N, 3), colours (N, 3) or None). Wrong type -> ValueError.
+
+    A malformed frame (image sizes not matching its intrinsics) raises ``ValueError`` too."""
+    import open3d as o3d
+
     if isinstance(x, RGBDFrame):
-        return frame_to_cloud(x, stride=cfg.frame_stride, max_depth_m=cfg.max_depth_m)
+        pts, cols = frame_points(x, stride=stride)
+        return pts, cols
     if isinstance(x, o3d.geometry.PointCloud):
-        return x
+        pts = np.asarray(x.points)
+        cols = np.asarray(x.colors) if x.has_colors() and len(x.colors) == len(x.points) else None
+        return pts, cols
     raise ValueError(f"{name}: expected RGBDFrame or open3d.geometry.PointCloud, got {type(x).__name__}")
-
-
-def _clean(cloud: "o3d.geometry.PointCloud", max_depth_m: float) -> "o3d.geometry.PointCloud":
-    """Finite points with 0 < z <= max_depth_m (colours kept when present and consistent)."""
-    o3d = _o3d()
-    pts = np.asarray(cloud.points).reshape(-1, 3)
-    with np.errstate(invalid="ignore"):
-        keep = np.all(np.isfinite(pts), axis=1) & (pts[:, 2] > 0) & (pts[:, 2] <= max_depth_m)
-    out = o3d.geometry.PointCloud()
-    out.points = o3d.utility.Vector3dVector(pts[keep])
-    if cloud.has_colors() and len(cloud.colors) == len(pts):
-        cols = np.asarray(cloud.colors)[keep]
-        out.colors = o3d.utility.Vector3dVector(np.clip(np.nan_to_num(cols), 0.0, 1.0))
-    return out
-
-
-def _downsample(cloud: "o3d.geometry.PointCloud", voxel_m: float, cfg: RegistrationConfig) -> "o3d.geometry.PointCloud":
-    """Voxel-downsampled copy with normals oriented toward the camera centre."""
-    o3d = _o3d()
-    down = cloud.voxel_down_sample(voxel_m)
-    if len(down.points) >= 3:
-        down.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(
-            radius=cfg.normal_radius_factor * voxel_m, max_nn=cfg.normal_max_nn))
-        down.orient_normals_towards_camera_location(np.zeros(3))
-    return down
 
 
 def _check_init(T: Any) -> np.ndarray | None:
@@ -220,60 +198,24 @@ def _check_init(T: Any) -> np.ndarray | None:
     return T
 
 
-# --------------------------------------------------------------------------- stages
+def _source_stride(frame: RGBDFrame, voxel_m: float, cfg: RegistrationConfig) -> int:
+    """Pixel stride so that neighbouring samples are about 3/4 voxel apart at the median depth."""
+    if cfg.frame_stride is not None:
+        return cfg.frame_stride
+    d = frame.depth[::8, ::8]
+    d = d[np.isfinite(d) & (d > 0) & (d <= cfg.max_depth_m)]
+    if d.size == 0:
+        return 1
+    footprint = float(np.median(d)) / float(frame.intrinsics.fx)
+    return int(max(1, min(8, np.floor(0.75 * voxel_m / footprint))))
 
 
-def _open3d_message(exc: BaseException) -> str:
-    """An Open3D exception's text without terminal colour codes."""
-    return re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).strip()
+def prepare_reference(reference: Any, config: RegistrationConfig | None = None,
+                      frame: RGBDFrame | None = None) -> "PreparedReference":
+    """Prepare a target once (see :func:`mmpa_bt.registration_prepare.prepare_reference`)."""
+    from mmpa_bt.registration_prepare import prepare_reference as _prepare
 
-
-def _fpfh(cloud: "o3d.geometry.PointCloud", voxel_m: float, cfg: RegistrationConfig) -> Any:
-    reg = _o3d().pipelines.registration
-    return reg.compute_fpfh_feature(cloud, _o3d().geometry.KDTreeSearchParamHybrid(
-        radius=cfg.fpfh_radius_factor * voxel_m, max_nn=cfg.fpfh_max_nn))
-
-
-def _fgr(src: Any, tgt: Any, f_src: Any, f_tgt: Any, voxel_m: float, cfg: RegistrationConfig) -> np.ndarray | None:
-    """FGR on FPFH matches; None when Open3D fails or returns a non-rigid/non-finite result."""
-    reg = _o3d().pipelines.registration
-    option = reg.FastGlobalRegistrationOption(
-        use_absolute_scale=True,
-        decrease_mu=True,
-        maximum_correspondence_distance=cfg.fgr_distance_factor * voxel_m,
-        iteration_number=cfg.fgr_iterations,
-        tuple_scale=cfg.fgr_tuple_scale,
-        maximum_tuple_count=cfg.fgr_max_tuples,
-    )
-    try:
-        res = reg.registration_fgr_based_on_feature_matching(src, tgt, f_src, f_tgt, option)
-    except RuntimeError:
-        return None
-    T = np.asarray(res.transformation, dtype=float)
-    if not np.all(np.isfinite(T)) or abs(np.linalg.det(T[:3, :3]) - 1.0) > 1e-3:
-        return None
-    return T
-
-
-def _evaluate(src: Any, tgt: Any, distance_m: float, T: np.ndarray) -> tuple[float, float]:
-    r = _o3d().pipelines.registration.evaluate_registration(src, tgt, distance_m, T)
-    return float(r.fitness), float(r.inlier_rmse)
-
-
-def _icp_level(src: Any, tgt: Any, distance_m: float, T_init: np.ndarray, iterations: int,
-               colored: bool, cfg: RegistrationConfig) -> np.ndarray:
-    """One ICP level; raises RuntimeError from Open3D, returns the refined 4x4."""
-    reg = _o3d().pipelines.registration
-    criteria = reg.ICPConvergenceCriteria(relative_fitness=cfg.relative_fitness,
-                                          relative_rmse=cfg.relative_rmse, max_iteration=iterations)
-    if colored:
-        res = reg.registration_colored_icp(
-            src, tgt, distance_m, T_init,
-            reg.TransformationEstimationForColoredICP(lambda_geometric=cfg.lambda_geometric), criteria)
-    else:
-        res = reg.registration_icp(src, tgt, distance_m, T_init,
-                                   reg.TransformationEstimationPointToPlane(), criteria)
-    return np.asarray(res.transformation, dtype=float)
+    return _prepare(reference, config, frame)
 
 
 # --------------------------------------------------------------------------- entry point
@@ -283,130 +225,301 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
              config: RegistrationConfig | None = None) -> RegistrationResult:
     """Estimate ``T_target_source`` (source camera frame -> target camera frame).
 
-    ``source``/``target``: :class:`~mmpa_bt.rgbd.RGBDFrame` or ``open3d.geometry.PointCloud``
-    in its camera frame (metres). ``init_T_target_source``: optional 4x4 guess.
-    Never raises for bad data (see the module docstring); raises ``ValueError`` for a
-    wrong input type or a malformed init.
+    ``source``: RGBDFrame or Open3D cloud (camera k). ``target``: RGBDFrame, Open3D cloud or
+    PreparedReference (camera 0). ``init_T_target_source``: an optional 4x4 guess, evaluated,
+    never trusted blindly. Never raises for bad data; ``ValueError`` for a wrong input type,
+    a malformed init, a config of the wrong type, or a PreparedReference made with another
+    configuration.
     """
+    from mmpa_bt.registration_prepare import PreparedReference, config_fingerprint
+
     t_start = time.perf_counter()
     cfg = config if config is not None else RegistrationConfig()
     if not isinstance(cfg, RegistrationConfig):
         raise ValueError(f"config: expected RegistrationConfig, got {type(cfg).__name__}")
     T_init = _check_init(init_T_target_source)
-    o3d = _o3d()
+    if isinstance(target, PreparedReference) and target.fingerprint != config_fingerprint(cfg):
+        raise ValueError("target: PreparedReference was prepared with another RegistrationConfig "
+                         f"({target.fingerprint} != {config_fingerprint(cfg)})")
     stages = {s: 0.0 for s in STAGES}
-    t0 = time.perf_counter()
-    src_raw = _as_cloud(source, "source", cfg)
-    tgt_raw = _as_cloud(target, "target", cfg)
-    o3d.utility.random.seed(int(cfg.seed))
+    extra: dict[str, Any] = {}
 
     def result(T: np.ndarray | None, failure: str | None, fitness: float = 0.0, rmse: float = 0.0,
-               **extra: Any) -> RegistrationResult:
-        return RegistrationResult(T_target_source=T, fitness=fitness, inlier_rmse=rmse,
-                                  converged=failure is None, failure=failure,
-                                  seconds=time.perf_counter() - t_start, stages=stages, **extra)
+               **kw: Any) -> RegistrationResult:
+        return RegistrationResult(T_target_source=T, fitness=fitness, inlier_rmse=rmse, converged=failure is None,
+                                  failure=failure, seconds=time.perf_counter() - t_start, stages=stages,
+                                  **(extra | kw))
 
-    # 1. preprocess (RGBDFrame -> cloud conversion included) ------------------------
-    src = _clean(src_raw, cfg.max_depth_m)
-    tgt = _clean(tgt_raw, cfg.max_depth_m)
-    for name, given, raw, clean in (("source", source, src_raw, src), ("target", target, tgt_raw, tgt)):
-        if len(raw.points) == 0:
-            stages["preprocess"] = time.perf_counter() - t0
-            why = f" (frame has no depth reading in (0, {cfg.max_depth_m}] m)" if isinstance(given, RGBDFrame) else ""
-            return result(None, f"{name} cloud is empty{why}")
-        if len(clean.points) == 0:
-            stages["preprocess"] = time.perf_counter() - t0
-            return result(None, f"{name} cloud has no finite points with 0 < z <= {cfg.max_depth_m} m "
-                                f"({len(raw.points)} points before cleaning)")
-    if cfg.scale_to_median_depth:
-        factor = max(1.0, float(np.median(np.asarray(tgt.points)[:, 2])) / cfg.reference_depth_m)
-        cfg = cfg.scaled(factor)
-    colored = cfg.colored and src.has_colors() and tgt.has_colors()
-    icp_levels = []
-    for scale in cfg.icp_scales:
-        icp_levels.append((scale, _downsample(src, scale.voxel_m, cfg), _downsample(tgt, scale.voxel_m, cfg)))
-    stages["preprocess"] = time.perf_counter() - t0
-    for name, idx in (("source", 1), ("target", 2)):
-        n = len(icp_levels[0][idx].points)
-        if n < cfg.min_points:
-            return result(None, f"{name} cloud has too few points after preprocessing: {n} < min_points "
-                                f"{cfg.min_points} at voxel {icp_levels[0][0].voxel_m:.4f} m")
+    # type checks first (programmer errors), then data problems as statuses
+    for name, x in (("source", source), ("target", target)):
+        if not isinstance(x, (RGBDFrame, PreparedReference)):
+            as_points(x, name, cfg)     # raises ValueError for a wrong type
+    for name, x in (("source", source), ("target", target)):
+        if isinstance(x, RGBDFrame):
+            try:
+                x.validate()
+            except ValueError as exc:
+                return result(None, f"{name} frame is malformed: {exc}")
 
-    # 2-3. coarse estimate: init if it already fits, else FGR on FPFH ---------------
-    coarse_scale, coarse_src, coarse_tgt = icp_levels[0]
-    coarse_dist = cfg.icp_distance_factor * coarse_scale.voxel_m
-    candidates: list[tuple[float, np.ndarray, bool]] = []  # (fitness, T, from_global)
-    if T_init is not None:
-        candidates.append((_evaluate(coarse_src, coarse_tgt, coarse_dist, T_init)[0], T_init, False))
-    if not candidates or candidates[0][0] < cfg.init_accept_fitness:
-        t0 = time.perf_counter()
-        g_src = _downsample(src, cfg.global_voxel_m, cfg)
-        g_tgt = _downsample(tgt, cfg.global_voxel_m, cfg)
-        f_src = _fpfh(g_src, cfg.global_voxel_m, cfg)
-        f_tgt = _fpfh(g_tgt, cfg.global_voxel_m, cfg)
-        stages["features"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        T_fgr = None
-        if len(g_src.points) >= cfg.min_points and len(g_tgt.points) >= cfg.min_points:
-            T_fgr = _fgr(g_src, g_tgt, f_src, f_tgt, cfg.global_voxel_m, cfg)
-        if T_fgr is not None:
-            candidates.append((_evaluate(coarse_src, coarse_tgt, coarse_dist, T_fgr)[0], T_fgr, True))
-        stages["global"] = time.perf_counter() - t0
-    if not candidates:
-        return result(None, "global registration (FGR on FPFH features) failed and no init was given")
-    _, T, used_global = max(candidates, key=lambda c: c[0])
-
-    # 4. multi-scale ICP, coarse to fine --------------------------------------------
+    # 1. prepare the target --------------------------------------------------------
     t0 = time.perf_counter()
-    for scale, s_down, t_down in icp_levels:
-        dist = cfg.icp_distance_factor * scale.voxel_m
+    if isinstance(target, PreparedReference):
+        ref = target
+    else:
+        from mmpa_bt.registration_prepare import clean_cloud
+
+        pts, cols = as_points(target, "target", cfg)
+        n_raw = len(pts)
+        cloud = clean_cloud(pts, cols, cfg.max_depth_m)
+        if n_raw == 0:
+            why = f" (frame has no depth reading)" if isinstance(target, RGBDFrame) else ""
+            return result(None, f"target cloud is empty{why}")
+        if len(cloud) == 0:
+            return result(None, f"target cloud has no finite points with 0 < z <= {cfg.max_depth_m} m "
+                                f"({n_raw} points before cleaning)")
         try:
-            T = _icp_level(s_down, t_down, dist, T, scale.max_iterations, colored, cfg)
+            ref = prepare_reference(target, cfg)
+        except ValueError as exc:
+            return result(None, f"target cloud has too few points: {exc}")
+        ref.seconds = 0.0
+    stages["prepare"] = time.perf_counter() - t0
+    extra["voxel_m"] = ref.voxel_m
+
+    # 2. preprocess the source -----------------------------------------------------
+    t0 = time.perf_counter()
+    from mmpa_bt.registration_prepare import clean_cloud, level_from_points
+
+    stride = _source_stride(source, ref.voxel_m, cfg) if isinstance(source, RGBDFrame) else 1
+    pts, cols = as_points(source, "source", cfg, stride=stride)
+    n_raw = len(pts)
+    src_cloud = clean_cloud(pts, cols, cfg.max_depth_m)
+    if n_raw == 0:
+        stages["preprocess"] = time.perf_counter() - t0
+        why = " (frame has no depth reading)" if isinstance(source, RGBDFrame) else ""
+        return result(None, f"source cloud is empty{why}")
+    if len(src_cloud) == 0:
+        stages["preprocess"] = time.perf_counter() - t0
+        return result(None, f"source cloud has no finite points with 0 < z <= {cfg.max_depth_m} m "
+                            f"({n_raw} points before cleaning)")
+    colored = cfg.colored and ref.colored and src_cloud.colors is not None
+    extra["colored"] = colored
+    src_colors = src_cloud.colors if colored else None
+    rng = np.random.default_rng(cfg.seed)
+    src_levels: list[Level] = []
+    for lv_t, cap in zip(ref.levels, cfg.level_max_points):
+        src_levels.append(level_from_points(src_cloud.points, src_colors, lv_t.voxel_m, cfg, normals=False,
+                                            gradients=False, max_points=cap, rng=rng))
+    stages["preprocess"] = time.perf_counter() - t0
+    n_src = len(src_levels[-1])
+    if n_src < cfg.min_points:
+        return result(None, f"source cloud has too few points after preprocessing: {n_src} < min_points "
+                            f"{cfg.min_points} at voxel {ref.fine.voxel_m * 1000:.1f} mm")
+    if len(ref.fine) < cfg.min_points:
+        return result(None, f"target cloud has too few points after preprocessing: {len(ref.fine)} < min_points "
+                            f"{cfg.min_points}")
+
+    from mmpa_bt.registration_icp import evaluate, icp
+
+    def dist(lv: "Level") -> float:
+        return cfg.icp_distance_factor * lv.voxel_m
+
+    score_i = 1 if len(ref.levels) > 1 else 0
+    tol = cfg.color_tolerance if colored else None
+
+    def coarse_refine(T0: np.ndarray, refine: bool = True) -> tuple[np.ndarray, float] | None:
+        """Coarsest-level ICP from ``T0`` and the score of the outcome (None if ICP finds nothing)."""
+        if not refine:
+            fit, _, cfit = evaluate(src_levels[score_i], ref.levels[score_i], T0, dist(ref.levels[score_i]), tol)
+            return T0, (cfit if cfit is not None else fit)
+        try:
+            out = icp(src_levels[0], ref.levels[0], T0, dist(ref.levels[0]), cfg.level_iterations[0], colored,
+                      cfg.lambda_geometric, cfg.coarse_tolerance)
+        except RuntimeError:
+            return None
+        fit, _, cfit = evaluate(src_levels[score_i], ref.levels[score_i], out.T, dist(ref.levels[score_i]), tol)
+        return out.T, (cfit if cfit is not None else fit)
+
+    candidates: dict[str, tuple[np.ndarray, float]] = {}
+    # 3. init ----------------------------------------------------------------------
+    t0 = time.perf_counter()
+    if T_init is not None:
+        got = coarse_refine(T_init)
+        if got is not None:
+            candidates["init"] = got
+            extra["init_score"] = got[1]
+    stages["init"] = time.perf_counter() - t0
+
+    # 4. global --------------------------------------------------------------------
+    t0 = time.perf_counter()
+    global_notes: list[str] = []
+    planar = ref.planarity < cfg.planar_eigenvalue
+    image_ok = cfg.image_features and isinstance(source, RGBDFrame) and ref.image is not None
+    if planar and not image_ok:
+        global_notes.append("image: unavailable (needs RGB-D frames on both sides)")
+    # a flat target: geometry cannot judge an init (any in-plane slide fits), the image decides
+    if "init" not in candidates or candidates["init"][1] < cfg.init_accept_score or (planar and image_ok):
+        order = ["image", "fgr"] if planar else ["fgr", "image"]
+        for method in order:
+            if method == "image" and not image_ok:
+                continue
+            if method == order[1] and (("image" in candidates) if planar else
+                                       max((c[1] for c in candidates.values()), default=0.0) >= cfg.init_accept_score):
+                break
+            if method == "fgr":
+                T_g, note = _fgr_stage(src_cloud.points, ref, cfg)
+            else:
+                T_g, note = _image_stage(source, ref, cfg)
+            global_notes.append(f"{method}: {note}")
+            if T_g is None:
+                continue
+            # on a flat target coarse ICP slides in the plane: the image estimate is kept as is
+            got = coarse_refine(T_g, refine=not (planar and method == "image"))
+            if got is not None:
+                candidates[method] = got
+    stages["global"] = time.perf_counter() - t0
+    extra["candidates"] = {k: float(v[1]) for k, v in candidates.items()}
+    if not candidates:
+        why = "; ".join(global_notes) if global_notes else "no candidate"
+        return result(None, f"no coarse alignment: {why}" + ("" if T_init is not None else " (no init given)"))
+    method = "image" if (planar and "image" in candidates) else max(candidates, key=lambda k: candidates[k][1])
+    T, best_score = candidates[method]
+    extra["used_global"] = method != "init"
+    extra["global_method"] = None if method == "init" else method
+
+    # 5. remaining ICP levels --------------------------------------------------------
+    t0 = time.perf_counter()
+    coarse_fitness = evaluate(src_levels[0], ref.levels[0], T, dist(ref.levels[0]))[0]
+    information = None
+    # a flat target registered from its image: only the directions the geometry constrains are
+    # refined (finest level, point-to-plane), the in-plane pose stays the image estimate's
+    flat_from_image = planar and method == "image"
+    for i in range(1, len(ref.levels)) if not flat_from_image else [len(ref.levels) - 1]:
+        last = i == len(ref.levels) - 1
+        use_color = colored and not flat_from_image and (not last or planar or cfg.fine_colored)
+        try:
+            out = icp(src_levels[i], ref.levels[i], T, dist(ref.levels[i]), cfg.level_iterations[i], use_color,
+                      cfg.lambda_geometric, cfg.icp_tolerance if last else cfg.coarse_tolerance,
+                      weak_eigenvalue=cfg.degenerate_eigenvalue if flat_from_image else None)
         except RuntimeError as exc:
             stages["icp"] = time.perf_counter() - t0
-            return result(T, f"ICP failed at voxel {scale.voxel_m:.4f} m: {_open3d_message(exc)}",
-                          used_global=used_global, colored=colored)
-        if not np.all(np.isfinite(T)):
-            stages["icp"] = time.perf_counter() - t0
-            return result(None, f"ICP diverged (non-finite transform) at voxel {scale.voxel_m:.4f} m",
-                          used_global=used_global, colored=colored)
-    fine_scale, fine_src, fine_tgt = icp_levels[-1]
-    fine_dist = cfg.icp_distance_factor * fine_scale.voxel_m
-    fitness, rmse = _evaluate(fine_src, fine_tgt, fine_dist, T)
-    information = None
-    if cfg.compute_information and fitness > 0:
-        information = np.asarray(o3d.pipelines.registration.get_information_matrix_from_point_clouds(
-            fine_src, fine_tgt, fine_dist, T), dtype=float)
+            return result(T, f"ICP failed at voxel {ref.levels[i].voxel_m * 1000:.1f} mm: {_open3d_message(exc)}")
+        T = out.T
+        information = out.information
+    if information is None:        # a single level: the system at the coarse estimate
+        try:
+            information = icp(src_levels[0], ref.levels[0], T, dist(ref.levels[0]), 1, colored,
+                              cfg.lambda_geometric, cfg.icp_tolerance).information
+        except RuntimeError:
+            information = None
     stages["icp"] = time.perf_counter() - t0
 
-    coverage, color_coverage = _target_coverage(fine_src, fine_tgt, fine_dist, T, colored, cfg.color_tolerance)
+    # 6. verdict ----------------------------------------------------------------------
+    t0 = time.perf_counter()
+    from mmpa_bt.registration_icp import analyse_constraints
 
-    failure = None
+    fine_s, fine_t = src_levels[-1], ref.fine
+    fine_d = dist(fine_t)
+    fitness, rmse, _ = evaluate(fine_s, fine_t, T, fine_d)
+    # coverage on the second level: the capped source is denser than its correspondence distance there
+    coverage, color_coverage = _target_coverage(fine_s, ref.levels[score_i], dist(ref.levels[score_i]), T, colored,
+                                                cfg.color_tolerance)
+    cons = analyse_constraints((src_levels[score_i], ref.levels[score_i], dist(ref.levels[score_i])),
+                               (fine_s, fine_t, fine_d) if colored else None, T, cfg.color_information_weight,
+                               cfg.degenerate_eigenvalue)
+    stages["verdict"] = time.perf_counter() - t0
+    kw = dict(information=information, target_coverage=coverage, color_coverage=color_coverage,
+              eigenvalues=cons.eigenvalues)
     overlap = max(fitness, coverage)
     if overlap < cfg.min_fitness:
-        failure = (f"low overlap: fitness {fitness:.3f} and target coverage {coverage:.3f} < min_fitness "
-                   f"{cfg.min_fitness:.3f} (inlier rmse {rmse * 1000:.1f} mm within {fine_dist * 1000:.1f} mm)")
-    elif color_coverage is not None and color_coverage < cfg.min_color_coverage:
-        failure = (f"colours disagree: only {color_coverage:.3f} of the target matches in colour "
-                   f"(< min_color_coverage {cfg.min_color_coverage:.3f}; geometric coverage {coverage:.3f})")
-    return result(T, failure, fitness, rmse, information=information, used_global=used_global, colored=colored,
-                  target_coverage=coverage, color_coverage=color_coverage)
+        return result(T, f"low overlap: fitness {fitness:.3f} and target coverage {coverage:.3f} < min_fitness "
+                         f"{cfg.min_fitness:.3f} (inlier rmse {rmse * 1000:.1f} mm within {fine_d * 1000:.1f} mm)",
+                      fitness, rmse, **kw)
+    if color_coverage is not None and color_coverage < cfg.min_color_coverage:
+        return result(T, f"colours disagree: only {color_coverage:.3f} of the target matches in colour "
+                         f"(< min_color_coverage {cfg.min_color_coverage:.3f}; geometric coverage {coverage:.3f})",
+                      fitness, rmse, **kw)
+    if coarse_fitness > 0 and fitness < cfg.fitness_collapse_ratio * coarse_fitness:
+        return result(T, f"fitness collapsed between scales: {coarse_fitness:.3f} at "
+                         f"{ref.levels[0].voxel_m * 1000:.1f} mm -> {fitness:.3f} at {fine_t.voxel_m * 1000:.1f} mm",
+                      fitness, rmse, **kw)
+    if cons.degenerate:
+        return result(T, "degenerate: the view does not constrain " + "; ".join(cons.weak_directions)
+                         + f" (normalised information eigenvalues < {cfg.degenerate_eigenvalue:g})",
+                      fitness, rmse, degenerate=True, weak_directions=cons.weak_directions, **kw)
+    return result(T, None, fitness, rmse, **kw)
 
 
-def _target_coverage(src: Any, tgt: Any, distance_m: float, T_target_source: np.ndarray, colored: bool,
+# --------------------------------------------------------------------------- stages
+
+
+def geometric_planarity(lv: "Level") -> float:
+    """Smallest normalised eigenvalue of a level's own geometric (point-to-plane) information
+    (0 for a plane; about 0.05-0.1 for a cluttered workbench)."""
+    if lv.normals is None or len(lv) < 6:
+        return 0.0
+    c = lv.points.mean(axis=0)
+    radius = float(np.sqrt(np.mean(np.sum((lv.points - c) ** 2, axis=1)))) or 1.0
+    J = np.hstack([np.cross((lv.points - c) / radius, lv.normals), lv.normals])
+    return float(np.linalg.eigvalsh(J.T @ J / len(J))[0])
+
+
+def _fgr_stage(src_points: np.ndarray, ref: "PreparedReference", cfg: RegistrationConfig
+               ) -> tuple[np.ndarray | None, str]:
+    """FPFH of the source at the global voxel, FGR against the prepared target features."""
+    import open3d as o3d
+
+    from mmpa_bt.registration_prepare import fpfh_of, level_from_points
+
+    g_voxel = ref.global_level.voxel_m
+    src_g = level_from_points(src_points, None, g_voxel, cfg, normals=True, gradients=False)
+    if len(src_g) < cfg.min_points or len(ref.global_level) < cfg.min_points:
+        return None, f"too few points at {g_voxel * 1000:.1f} mm ({len(src_g)} source, {len(ref.global_level)} target)"
+    tgt_pc, tgt_f = ref.o3d_global()
+    src_pc = o3d.geometry.PointCloud()
+    src_pc.points = o3d.utility.Vector3dVector(src_g.points)
+    src_pc.normals = o3d.utility.Vector3dVector(src_g.normals)
+    src_f = o3d.pipelines.registration.Feature()
+    src_f.data = fpfh_of(src_g, cfg)
+    reg = o3d.pipelines.registration
+    option = reg.FastGlobalRegistrationOption(
+        use_absolute_scale=True, decrease_mu=True, maximum_correspondence_distance=cfg.fgr_distance_factor * g_voxel,
+        iteration_number=cfg.fgr_iterations, tuple_scale=cfg.fgr_tuple_scale, maximum_tuple_count=cfg.fgr_max_tuples)
+    o3d.utility.random.seed(int(cfg.seed))
+    try:
+        res = reg.registration_fgr_based_on_feature_matching(src_pc, tgt_pc, src_f, tgt_f, option)
+    except RuntimeError as exc:
+        return None, f"Open3D: {_open3d_message(exc)}"
+    T = np.asarray(res.transformation, dtype=float)
+    if not np.all(np.isfinite(T)) or abs(np.linalg.det(T[:3, :3]) - 1.0) > 1e-3:
+        return None, "non-rigid or non-finite result"
+    return T, "ok"
+
+
+def _image_stage(source: RGBDFrame, ref: "PreparedReference", cfg: RegistrationConfig) -> tuple[np.ndarray | None, str]:
+    """ORB features of the source frame against the reference frame's, lifted to 3D, RANSAC."""
+    from mmpa_bt.features2d import estimate_from_images, extract_image_features
+
+    feats = extract_image_features(source, cfg)
+    match = estimate_from_images(feats, ref.image, cfg, cfg.image_inlier_factor * ref.voxel_m,
+                                 np.random.default_rng(cfg.seed))
+    return match.T_target_source, (match.message if match.T_target_source is None
+                                   else f"{match.inliers} inliers of {match.matches} matches")
+
+
+def _target_coverage(src: "Level", tgt: "Level", distance_m: float, T_target_source: np.ndarray, colored: bool,
                      color_tolerance: float) -> tuple[float, float | None]:
     """Fraction of target points with a transformed source point within ``distance_m``,
     and (coloured) the fraction whose nearest such point also matches in colour."""
     from scipy.spatial import cKDTree
 
-    src_pts = np.asarray(src.points) @ T_target_source[:3, :3].T + T_target_source[:3, 3]
-    tgt_pts = np.asarray(tgt.points)
-    if len(src_pts) == 0 or len(tgt_pts) == 0:
+    src_pts = src.points @ T_target_source[:3, :3].T + T_target_source[:3, 3]
+    if len(src_pts) == 0 or len(tgt.points) == 0:
         return 0.0, (0.0 if colored else None)
-    dist, idx = cKDTree(src_pts).query(tgt_pts, k=1, distance_upper_bound=distance_m)
+    # the source is capped: judge coverage on target points at the source's sampling density
+    dist, idx = cKDTree(src_pts).query(tgt.points, k=1, distance_upper_bound=distance_m)
     near = np.isfinite(dist)
     coverage = float(near.mean())
     if not colored:
         return coverage, None
-    dc = np.linalg.norm(np.asarray(tgt.colors)[near] - np.asarray(src.colors)[idx[near]], axis=1)
-    return coverage, float(np.count_nonzero(dc < color_tolerance) / len(tgt_pts))
+    dc = np.linalg.norm(tgt.colors[near] - src.colors[idx[near]], axis=1)
+    return coverage, float(np.count_nonzero(dc < color_tolerance) / len(tgt.points))

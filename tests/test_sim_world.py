@@ -1,4 +1,4 @@
-"""The simulator: world config, scene rendering, arm motions, navigation with parking error."""
+"""The simulator's world: config, rendering basics, arm motions, navigation with parking error, clock."""
 
 from __future__ import annotations
 
@@ -16,7 +16,9 @@ from drivers.sim.camera import SimCamera, render
 from drivers.sim.config import (
     PARKING_PRESETS,
     CameraConfig,
+    DEFAULT_TRUE_T_TCP_CAMERA_XYZRPY,
     CameraNoiseConfig,
+    DepthNoiseConfig,
     ParkingErrorConfig,
     WorldConfig,
     load_world_config,
@@ -26,7 +28,7 @@ from mmpa_bt.geometry import T_from_xyzrpy, inv_T, make_T, rotation_angle_deg, t
 from mmpa_bt.rgbd import frame_points
 from tests.fakes.clock import ManualClock
 
-NOISELESS = CameraConfig(noise=CameraNoiseConfig(depth_k_per_m=0.0, color_sigma=0.0, grazing_cos_min=0.0))
+NOISELESS = CameraConfig(noise=CameraNoiseConfig(enabled=False))
 
 
 
@@ -67,7 +69,7 @@ def test_default_config_is_the_layout_and_site1(config):
     K = config.camera.intrinsics()
     assert (K.width, K.height, K.fx, K.fy, K.cx, K.cy) == (640, 480, 615.0, 615.0, 319.5, 239.5)
     assert np.allclose(config.T_mobile_base_T(), make_T(None, [0.25, 0.0, 0.55]))
-    assert np.allclose(config.T_tcp_camera_T(), make_T(None, [0.0, 0.07, 0.03]))
+    assert np.allclose(config.T_tcp_camera_T(), T_from_xyzrpy(DEFAULT_TRUE_T_TCP_CAMERA_XYZRPY))
     assert config.parking_error.mean == PARKING_PRESETS["site1"]["mean"]
     assert config.parking_error.std == PARKING_PRESETS["site1"]["std"]
     assert config.speedup == 10.0
@@ -77,8 +79,8 @@ def test_default_config_is_the_layout_and_site1(config):
     assert np.allclose(T[:3, 2], [np.cos(np.radians(30)), 0.0, -0.5], atol=1e-4)
     assert np.allclose(T[:3, 0], [0.0, -1.0, 0.0], atol=1e-6)
     assert np.allclose(config.demo.valve.center, [0.79, 0.15, 0.70])
-    # 1 mm depth RMS at 0.6 m
-    assert config.camera.noise.depth_k_per_m * 0.6 ** 2 == pytest.approx(0.001, rel=0.05)
+    # 0.9 mm depth RMS at 0.6 m: 0.36 * 0.08 / (643 * 0.05)
+    assert config.camera.noise.depth.sigma_m(0.6) == pytest.approx(0.000896, rel=0.01)
 
 
 def test_parking_presets_and_bad_configs():
@@ -122,7 +124,7 @@ def test_render_from_the_sampling_pose_is_dense_and_textured(config, scene):
     frame.validate()
     assert frame.valid_count() > 0.5 * frame.depth.size
     d = frame.depth[frame.depth > 0]
-    assert d.min() >= 0.15 and d.max() <= 4.0
+    assert d.min() >= 0.28 and d.max() <= 4.0
     grey = frame.color.astype(float).mean(axis=2)
     assert grey.std() > 20.0                                    # not uniform
     assert len(np.unique(frame.color.reshape(-1, 3), axis=0)) > 5000
@@ -152,7 +154,7 @@ def test_depth_looking_down_at_the_floor_from_1m(config, scene):
     assert ideal.valid_count() == ideal.depth.size
     assert np.allclose(ideal.depth, 1.0, atol=1e-5)
     noisy = render(scene, T, K, config.camera.noise, np.random.default_rng(3))
-    rms = config.camera.noise.depth_k_per_m * 1.0 ** 2
+    rms = np.hypot(config.camera.noise.depth.sigma_m(1.0), 0.001 / np.sqrt(12))     # + 1 mm quantisation
     assert noisy.depth.mean() == pytest.approx(1.0, abs=2e-4)
     assert noisy.depth.std() == pytest.approx(rms, rel=0.1)
     # the floor is faintly textured grey
@@ -173,7 +175,8 @@ def test_grazing_rays_are_dropped(config, scene):
     T = make_T(np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]), [0.0, -3.0, 0.10])
     K = config.camera.intrinsics()
     ideal = render(scene, T, K, None, None)
-    noisy = render(scene, T, K, CameraNoiseConfig(depth_k_per_m=0.0, color_sigma=0.0, grazing_cos_min=0.1), None)
+    only_grazing = DepthNoiseConfig(subpixel=0.0, quantization_m=0.0, grazing_cos_min=0.1, edge_jump_rel=100.0)
+    noisy = render(scene, T, K, CameraNoiseConfig(depth=only_grazing), np.random.default_rng(0))
     assert noisy.valid_count() < 0.9 * ideal.valid_count()
     # incidence on the floor (normal +z map = -y optical) from the pixel's ray (x', y', 1)
     v, u = np.mgrid[0:K.height, 0:K.width]
@@ -190,7 +193,8 @@ def test_looking_at_the_sky_gives_an_empty_frame(config, scene):
     frame = render(scene, T_up, config.camera.intrinsics(), config.camera.noise, np.random.default_rng(0))
     frame.validate()
     assert frame.valid_count() == 0
-    assert abs(float(frame.color.mean()) - 255 * float(scene.background_rgb.mean())) < 2.0
+    expected = 255 * scene.background_rgb * np.asarray(frame.meta["color_gains"])    # this capture's exposure
+    assert np.allclose(frame.color.reshape(-1, 3).mean(axis=0), expected, atol=2.0)
 
 
 def test_sim_camera_sees_from_the_true_arm_pose(scene):
@@ -200,7 +204,9 @@ def test_sim_camera_sees_from_the_true_arm_pose(scene):
     world.reset_arm(sampling_q(world))
     T_true = world.T_map_camera()
     T_landmark = world.config.demo.sampling_camera.T_map_camera()
-    assert np.allclose(T_true, T_landmark, atol=1e-6)
+    # nominal IK: the true camera is off by the arm's absolute error (a few mm, < 0.3 deg)
+    assert np.linalg.norm(T_true[:3, 3] - T_landmark[:3, 3]) < 0.005
+    assert rotation_angle_deg(inv_T(T_landmark) @ T_true) < 0.3
     frame = cam.capture()
     expected = render(scene, T_true, world.config.camera.intrinsics(), None, None)
     assert np.array_equal(frame.depth, expected.depth)
@@ -236,7 +242,9 @@ def test_arm_motion_progresses_with_the_clock_and_records_truth():
     assert rec["state"] == "succeeded" and rec["n_waypoints"] == 3 and len(rec["T_map_tcp"]) == 3
     T_map_base = world.T_map_base()
     for qi, Ti in zip(Q, rec["T_map_tcp"]):
-        assert np.allclose(Ti, T_map_base @ world.kinematics.fk(qi), atol=1e-9)
+        # TRUE kinematics with repeatability noise (~0.03 mm), not the nominal model
+        assert np.linalg.norm(np.asarray(Ti)[:3, 3] - (T_map_base @ world.true_fk(qi))[:3, 3]) < 2e-4
+        assert np.linalg.norm(np.asarray(Ti)[:3, 3] - (T_map_base @ world.kinematics.fk(qi))[:3, 3]) > 2e-4
     json.dumps(world.truth())                       # JSON-able
 
 

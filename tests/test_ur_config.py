@@ -39,7 +39,7 @@ def test_example_robot_sections_are_valid(example):
     rs = RealSenseConfig.from_section(example.realsense, example.source)
     assert (rs.serial, rs.width, rs.height, rs.fps) == ("135122071234", 1280, 720, 30)
     nav = Nav2Config.from_section(example.nav2, example.source)
-    assert nav.action_name == "navigate_to_pose" and nav.pose_source == "amcl_pose"
+    assert nav.action_name == "navigate_to_pose" and nav.pose_source == "tf"
 
 
 def test_example_named_poses_are_inside_the_envelope_and_limits(example):

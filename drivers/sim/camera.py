@@ -4,7 +4,8 @@ Camera frame: optical (x right, y down, z forward). Pixel (u, v) looks along
 ``((u - cx) / fx, (v - cy) / fy, 1)`` in the camera frame: pixel centres at integer
 coordinates, the convention of ``mmpa_bt.rgbd.frame_points`` (so back-projection
 of a noiseless frame gives the exact hit points). Depth is the z-coordinate in the
-camera frame (not the ray length), float32 metres, 0 where there is no reading.
+camera frame (not the ray length), float32 metres, 0 where there is no reading. The sensor
+model (noise, dropouts, colour) is drivers.sim.sensor.
 """
 
 from __future__ import annotations
@@ -36,43 +37,29 @@ def _camera_rays(fx: float, fy: float, cx: float, cy: float, width: int, height:
     return d
 
 
-_NORMAL_BANK_SIZE = 1 << 22
-_normal_bank: np.ndarray | None = None
-
-
-def _std_normal(rng: np.random.Generator, n: int) -> np.ndarray:
-    """``n`` standard normal float32 samples: a random window of a fixed bank of 4M samples.
-
-    Drawing ~1.2M fresh normals per frame costs more than the rest of the noise model; a
-    window at a random offset (from ``rng``, so seeded runs are reproducible) is
-    statistically the same per frame. Falls back to fresh draws for larger requests.
-    """
-    global _normal_bank
-    if n > _NORMAL_BANK_SIZE // 2:
-        return rng.standard_normal(n, dtype=np.float32)
-    if _normal_bank is None:
-        _normal_bank = np.random.default_rng(0x5EED).standard_normal(_NORMAL_BANK_SIZE, dtype=np.float32)
-        _normal_bank.setflags(write=False)
-    off = int(rng.integers(0, _NORMAL_BANK_SIZE - n + 1))
-    return _normal_bank[off:off + n]
-
-
 def render(scene: "Scene", T_map_camera: np.ndarray, intrinsics: Intrinsics,
            noise: "CameraNoiseConfig | None" = None, rng: np.random.Generator | None = None,
-           depth_min_m: float = 0.15, depth_max_m: float = 4.0, stamp: float = 0.0) -> RGBDFrame:
+           depth_min_m: float = 0.28, depth_max_m: float = 4.0, stamp: float = 0.0,
+           color_gains: np.ndarray | None = None) -> RGBDFrame:
     """Render one RGB-D frame of ``scene`` seen from ``T_map_camera`` (4x4, map <- camera optical).
 
-    ``noise`` None renders an ideal frame; otherwise depth gets Gaussian noise of RMS
-    ``depth_k_per_m * z**2``, readings at grazing incidence (``|cos| < grazing_cos_min``) are
-    dropped, and colour gets Gaussian noise of ``color_sigma`` levels. Readings outside
-    ``[depth_min_m, depth_max_m]`` are 0. Pixels without a hit show the background colour.
-    Noise samples are random windows of a fixed bank (``_std_normal``), offsets drawn from ``rng``.
+    ``noise`` None (or ``noise.enabled`` False) renders an ideal frame: exact depth, colour
+    = shaded albedo, no dropouts but the range limits. Otherwise the D435-like model of
+    drivers.sim.sensor (depth error ~ z**2, correlated, quantised; grazing / edge dropouts;
+    per-capture exposure and white balance, misalignment and colour noise) with ``rng``;
+    ``color_gains`` (3,) fixes the capture's colour gains instead of drawing them. Readings
+    outside ``[depth_min_m, depth_max_m]`` are 0. Pixels without a hit show the background
+    colour. ``meta["color_gains"]`` records the gains used.
     """
     import open3d as o3d
+
+    from drivers.sim.sensor import apply_color_model, apply_depth_model
 
     T = np.asarray(T_map_camera, dtype=float)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         raise ValueError("T_map_camera must be a finite 4x4 transform")
+    if noise is not None and not noise.enabled:
+        noise = None
     if noise is not None and rng is None:
         rng = np.random.default_rng()
     K = intrinsics
@@ -86,6 +73,7 @@ def render(scene: "Scene", T_map_camera: np.ndarray, intrinsics: Intrinsics,
     t_hit = ans["t_hit"].numpy()                     # along d_map, whose camera z is 1 -> t_hit = depth z
     gids = ans["geometry_ids"].numpy()
     normals = ans["primitive_normals"].numpy()
+    prim = (ans["primitive_ids"].numpy(), ans["primitive_uvs"].numpy()) if scene.uses_primitives else (None, None)
 
     # Every ray is processed alike (no fancy indexing): misses get t = 0, the background
     # colour and no depth.
@@ -93,32 +81,32 @@ def render(scene: "Scene", T_map_camera: np.ndarray, intrinsics: Intrinsics,
     all_hit = bool(hit.all())
     z = t_hit if all_hit else np.where(hit, t_hit, np.float32(0.0))
     pts = rays[:, :3] + d_map * z[:, None]
-    color = scene.shade(pts, normals, gids)
+    color = scene.shade(pts, normals, gids, *prim)
     if not all_hit:
         color[~hit] = scene.background_rgb
+    color *= np.float32(255.0)
+    meta = {"source": "sim"}
     if noise is not None:
         n, d = normals, d_map
         dot = n[:, 0] * d[:, 0] + n[:, 1] * d[:, 1] + n[:, 2] * d[:, 2]
-        norm2 = d[:, 0] ** 2 + d[:, 1] ** 2 + d[:, 2] ** 2
-        grazing = dot * dot < np.float32(noise.grazing_cos_min ** 2) * norm2
-        if noise.depth_k_per_m > 0:
-            depth = z + np.float32(noise.depth_k_per_m) * z * z * _std_normal(rng, z.size)
-        else:
-            depth = z.copy()
-        depth[grazing] = 0.0
+        norm = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2 + d[:, 2] ** 2)
+        cos_inc = np.abs(dot) / norm
+        depth = apply_depth_model(z.reshape(H, W), hit.reshape(H, W), cos_inc.reshape(H, W), noise.depth, rng,
+                                  depth_min_m, depth_max_m)
+        from drivers.sim.sensor import capture_color_gains
+
+        gains = capture_color_gains(noise.color, rng) if color_gains is None else np.asarray(color_gains, np.float32)
+        color_u8 = apply_color_model(color.reshape(H, W, 3), noise.color, rng, gains=gains)
+        meta["color_gains"] = [float(g) for g in gains]
     else:
         depth = z.copy()
-    depth[~hit] = 0.0
-    depth[(depth < depth_min_m) | (depth > depth_max_m)] = 0.0
-
-    color *= np.float32(255.0)
-    if noise is not None and noise.color_sigma > 0:
-        color += _std_normal(rng, color.size).reshape(color.shape) * np.float32(noise.color_sigma)
-    color += np.float32(0.5)
-    np.clip(color, 0, 255, out=color)
-    color_u8 = color.astype(np.uint8)
-    return RGBDFrame(color=color_u8.reshape(H, W, 3), depth=depth.reshape(H, W), intrinsics=K, stamp=stamp,
-                     meta={"source": "sim"})
+        depth[~hit] = 0.0
+        depth[(depth < depth_min_m) | (depth > depth_max_m)] = 0.0
+        depth = depth.reshape(H, W)
+        color += np.float32(0.5)
+        np.clip(color, 0, 255, out=color)
+        color_u8 = color.astype(np.uint8).reshape(H, W, 3)
+    return RGBDFrame(color=color_u8, depth=depth, intrinsics=K, stamp=stamp, meta=meta)
 
 
 class SimCamera:

@@ -28,7 +28,20 @@ from mmpa_bt.rgbd import Intrinsics
 
 __all__ = [
     "PARKING_PRESETS",
+    "DepthNoiseConfig",
+    "ColorNoiseConfig",
     "CameraNoiseConfig",
+    "DHErrorConfig",
+    "SpeedBumpConfig",
+    "TerrainConfig",
+    "MeshSceneConfig",
+    "SCENE_NAMES",
+    "SCENE_INFO",
+    "ABLATION_SCENES",
+    "WORLD_FILES",
+    "world_names",
+    "default_demo_landmarks",
+    "DEFAULT_TRUE_T_TCP_CAMERA_XYZRPY",
     "CameraConfig",
     "ArmConfig",
     "BaseConfig",
@@ -90,18 +103,80 @@ def _vec(v: Any, n: int, name: str) -> list[float]:
     return arr.tolist()
 
 
-class CameraNoiseConfig(_Model):
-    """Sensor noise of the simulated D435-like camera.
+class DepthNoiseConfig(_Model):
+    """Depth error of the simulated D435-like stereo camera (Intel's stereo RMS model).
 
-    Depth noise: Gaussian with RMS ``depth_k_per_m * z**2`` (stereo error grows with
-    the square of the depth). The default 0.0028 1/m gives 1.0 mm at 0.6 m (wrist
-    range), 2.5 mm at 0.95 m and 11 mm at 2 m, the order of a D435 at 640x480.
+    RMS depth error ``sigma(z) = z**2 * subpixel / (focal_px * baseline_m)`` (metres), the
+    formula of Intel's "Tuning depth cameras for best performance" white paper. Defaults:
+    subpixel 0.08 px (D435 typical), baseline 50 mm, focal 643 px = 1.93 mm lens / 3 um
+    pixels of the OV2740 depth imager in its 1280 x 720 mode; that is 0.9 mm at 0.6 m,
+    2.3 mm at 0.95 m, 10 mm at 2 m. The imager's focal is not the colour camera's: depth is
+    simulated at the colour pixels (registered depth) but its noise uses ``focal_px``.
+
+    The error is the sum of a spatially correlated part (a unit field on a coarse grid
+    every ``correlation_px`` pixels, bilinearly upsampled and renormalised, carrying
+    ``correlated_fraction`` of the variance: stereo matching errors come in patches) and
+    independent per-pixel noise (the rest). Then depth is quantised to ``quantization_m``
+    (the D435's default depth unit, 1 mm; 0 = off). Readings are dropped (0) where the
+    surface is hit at grazing incidence (``|cos| < grazing_cos_min``), on both sides of a
+    depth discontinuity larger than ``edge_jump_rel * z`` (plus ``edge_dropout_px`` more
+    pixels around it: stereo matching fails at occlusion edges), and outside the camera's
+    ``depth_min_m`` / ``depth_max_m``.
     """
 
-    depth_k_per_m: float = Field(0.0028, ge=0.0)
-    color_sigma: float = Field(2.0, ge=0.0, description="std of additive colour noise, uint8 levels")
+    subpixel: float = Field(0.08, ge=0.0, description="stereo matching subpixel RMS (px)")
+    baseline_m: float = Field(0.050, gt=0.0)
+    focal_px: float = Field(643.0, gt=0.0, description="focal of the depth imager (px)")
+    correlated_fraction: float = Field(0.5, ge=0.0, le=1.0, description="share of the depth variance that is correlated")
+    correlation_px: int = Field(8, ge=2, description="grid spacing of the correlated error field (px)")
+    quantization_m: float = Field(0.001, ge=0.0)
     grazing_cos_min: float = Field(0.1, ge=0.0, lt=1.0,
                                    description="drop a depth reading when |cos(incidence)| is below this")
+    edge_jump_rel: float = Field(0.04, gt=0.0, description="a depth jump > edge_jump_rel * z between neighbours is an edge")
+    edge_dropout_px: int = Field(1, ge=0, description="extra pixels dropped around each depth edge")
+
+    def k_per_m(self) -> float:
+        """``sigma(z) / z**2`` (1/m)."""
+        return self.subpixel / (self.focal_px * self.baseline_m)
+
+    def sigma_m(self, z_m: float) -> float:
+        """RMS depth error (m) at depth ``z_m`` before quantisation."""
+        return self.k_per_m() * z_m * z_m
+
+
+class ColorNoiseConfig(_Model):
+    """Colour image of the simulated camera: per-capture exposure / white balance, noise, misalignment.
+
+    Each capture draws (from the world's seeded camera stream) an exposure gain
+    ``exp(N(0, exposure_log_std))`` and per-channel white-balance gains
+    ``exp(N(0, white_balance_log_std))`` (renormalised to keep grey level on green), so
+    teaching and automation see the scene under different "lighting". Then Gaussian noise of
+    ``sigma`` uint8 levels. The colour image is misaligned against depth (the factory
+    colour-to-depth extrinsic is slightly off): shifted by ``misalignment_px`` [du, dv] and
+    rotated by ``misalignment_deg`` about the image centre.
+    """
+
+    sigma: float = Field(2.0, ge=0.0, description="std of additive colour noise, uint8 levels")
+    exposure_log_std: float = Field(0.08, ge=0.0, description="per capture; 0.08 = about +-8 % brightness")
+    white_balance_log_std: float = Field(0.03, ge=0.0, description="per capture and channel")
+    misalignment_px: list[float] = Field(default_factory=lambda: [0.8, -0.5])
+    misalignment_deg: float = 0.1
+
+    @field_validator("misalignment_px", mode="before")
+    @classmethod
+    def _mis(cls, v: Any) -> list[float]:
+        return _vec(v, 2, "camera.noise.color.misalignment_px")
+
+
+class CameraNoiseConfig(_Model):
+    """Sensor model of the simulated D435-like camera: ``depth`` and ``color`` (see each).
+
+    ``enabled: false`` renders ideal frames (no noise, no dropouts except range limits).
+    """
+
+    enabled: bool = True
+    depth: DepthNoiseConfig = DepthNoiseConfig()
+    color: ColorNoiseConfig = ColorNoiseConfig()
 
 
 class CameraConfig(_Model):
@@ -113,7 +188,7 @@ class CameraConfig(_Model):
     fy: float = Field(615.0, gt=0)
     cx: float = 319.5
     cy: float = 239.5
-    depth_min_m: float = Field(0.15, gt=0)
+    depth_min_m: float = Field(0.28, gt=0, description="D435 MinZ in its 1280 x 720 depth mode")
     depth_max_m: float = Field(4.0, gt=0)
     noise: CameraNoiseConfig = CameraNoiseConfig()
 
@@ -127,13 +202,53 @@ class CameraConfig(_Model):
         return Intrinsics(fx=self.fx, fy=self.fy, cx=self.cx, cy=self.cy, width=self.width, height=self.height)
 
 
+class DHErrorConfig(_Model):
+    """How the simulated arm's TRUE kinematics differ from its nominal DH parameters.
+
+    Per joint i (6 values each): ``theta_deg`` (joint zero offset), ``d_m``, ``a_m`` and
+    ``alpha_deg`` are added to the nominal UR DH parameters; the true link transform is
+    ``Rz(q_i + dtheta_i) Tz(d_i + dd_i) Tx(a_i + da_i) Rx(alpha_i + dalpha_i)``. The world
+    uses the true model for the TRUE tool pose (ground truth, camera pose); the arm driver
+    reports joints and the NOMINAL ``fk(q)``, as a real controller reports its nominal model.
+    The defaults (fixed values) give an absolute TCP error of 0.6-2.3 mm (5th-95th
+    percentile, mean 1.6 mm) over the workspace. Most of it sits in the base- and
+    flange-side parameters (theta1, d1; theta6, d6, a6, alpha6), which act as a fixed
+    transform before / after the arm and therefore cancel in IPE's relative estimate, with
+    small errors (<= 0.05 mm, 0.003 deg) in the middle joints: those are what a parking
+    offset reveals (~0.15 mm of path error with perfect registration at Site 1). All zeros
+    = a perfect arm.
+    """
+
+    theta_deg: list[float] = Field(default_factory=lambda: [0.08, 0.003, -0.003, 0.003, -0.003, 0.1])
+    d_m: list[float] = Field(default_factory=lambda: [0.0012, 0.0, 0.0, 0.00005, -0.00005, 0.0009])
+    a_m: list[float] = Field(default_factory=lambda: [0.0, 0.00005, -0.00005, 0.0, 0.0, 0.0006])
+    alpha_deg: list[float] = Field(default_factory=lambda: [0.0, 0.0, 0.0, 0.003, -0.003, 0.08])
+
+    @field_validator("theta_deg", "d_m", "a_m", "alpha_deg", mode="before")
+    @classmethod
+    def _six(cls, v: Any, info) -> list[float]:
+        return _vec(v, 6, f"arm.true_dh_error.{info.field_name}")
+
+    def is_zero(self) -> bool:
+        return not any(any(getattr(self, k)) for k in ("theta_deg", "d_m", "a_m", "alpha_deg"))
+
+
 class ArmConfig(_Model):
-    """The simulated arm: model, start joints (rad), joint speed limit and start tolerance."""
+    """The simulated arm: model, start joints (rad), joint speed limit, start tolerance, and its
+    error model: ``true_dh_error`` (absolute accuracy) and ``repeatability_joint_std_rad``.
+
+    Repeatability: each time the arm comes to rest (a motion ends) and at every recorded
+    waypoint the TRUE joints are the commanded ones plus independent Gaussian noise of
+    ``repeatability_joint_std_rad`` per joint (the encoders still report the commanded
+    joints). The default 3.5e-5 rad gives ~0.03 mm RMS at the tool over the workspace.
+    """
 
     model: Literal["ur5e"] = "ur5e"
     initial_q: list[float] = Field(default_factory=lambda: list(_UR5E_HOME_Q))
     max_joint_speed_rad_s: float = Field(float(np.pi), gt=0)
     start_tolerance_rad: float = Field(1e-3, gt=0)
+    true_dh_error: DHErrorConfig = DHErrorConfig()
+    repeatability_joint_std_rad: float = Field(3.5e-5, ge=0.0)
 
     @field_validator("initial_q", mode="before")
     @classmethod
@@ -148,19 +263,30 @@ class BaseConfig(_Model):
 
 
 class ParkingErrorConfig(_Model):
-    """Where the base parks relative to its goal: ``T_map_mobile = goal @ T_from_xyzrpy(error)``.
+    """Where the base parks relative to its goal.
 
-    ``error`` is drawn per navigation, each axis independently Gaussian with ``mean`` and
-    ``std`` ([tx, ty, tz, roll, pitch, yaw], m and degrees). Give either ``preset``
-    (site1, site2, site2p: the paper's table) or ``mean`` and ``std``; nothing = site1.
-    ``fixed_xy_yaw`` [x, y, yaw] (m, m, deg), when set, replaces the draw by exactly
-    ``[x, y, 0, 0, 0, yaw]``.
+    An error ``[tx, ty, tz, roll, pitch, yaw]`` (m, deg) is drawn per navigation, each axis
+    independently Gaussian with ``mean`` and ``std``. Give either ``preset`` (site1, site2,
+    site2p: the paper's table "Initial Parking Pose Accuracy") or ``mean`` and ``std``;
+    nothing = site1. ``fixed_xy_yaw`` [x, y, yaw] (m, m, deg), when set, replaces the draw by
+    exactly ``[x, y, 0, 0, 0, yaw]``.
+
+    ``z_roll_pitch`` says where height, roll and pitch come from:
+
+    - ``drawn`` (default; flat floor): ``T_map_mobile = goal @ T_from_xyzrpy(error)``.
+    - ``terrain`` (default for ``site2p``): only x, y and yaw are drawn; the base is then set
+      down on the world's terrain (``terrain``: floor + speed bump), which gives its z, roll
+      and pitch (drivers.sim.terrain), plus zero-mean noise of ``terrain_residual_std``
+      [tz, roll, pitch] (m, deg; default Site 2's flat-floor spread: floor unevenness and
+      suspension). The drawn tz, roll and pitch are then unused.
     """
 
     preset: Literal["site1", "site2", "site2p"] | None = None
     mean: list[float]
     std: list[float]
     fixed_xy_yaw: list[float] | None = None
+    z_roll_pitch: Literal["drawn", "terrain"] = "drawn"
+    terrain_residual_std: list[float] = Field(default_factory=lambda: [0.0014, 0.0784, 0.1295])
 
     @model_validator(mode="before")
     @classmethod
@@ -177,6 +303,8 @@ class ParkingErrorConfig(_Model):
                 raise ValueError(f"parking_error.preset: unknown {preset!r}; choose one of {sorted(PARKING_PRESETS)}")
             data["mean"] = list(PARKING_PRESETS[preset]["mean"])
             data["std"] = list(PARKING_PRESETS[preset]["std"])
+            if preset == "site2p":
+                data.setdefault("z_roll_pitch", "terrain")
         elif not has_explicit:
             data["preset"] = "site1"
             data["mean"] = list(PARKING_PRESETS["site1"]["mean"])
@@ -198,6 +326,14 @@ class ParkingErrorConfig(_Model):
             raise ValueError("parking_error.std: must be >= 0")
         return out
 
+    @field_validator("terrain_residual_std", mode="before")
+    @classmethod
+    def _res(cls, v: Any) -> list[float]:
+        out = _vec(v, 3, "parking_error.terrain_residual_std")
+        if min(out) < 0:
+            raise ValueError("parking_error.terrain_residual_std: must be >= 0")
+        return out
+
     @field_validator("fixed_xy_yaw", mode="before")
     @classmethod
     def _fixed(cls, v: Any) -> list[float] | None:
@@ -208,11 +344,93 @@ class ParkingErrorConfig(_Model):
         return cls(preset=name, fixed_xy_yaw=fixed_xy_yaw)
 
     def draw(self, rng: np.random.Generator) -> np.ndarray:
-        """One parking error [tx, ty, tz, roll, pitch, yaw] (m, deg)."""
+        """One parking error [tx, ty, tz, roll, pitch, yaw] (m, deg) (tz, roll, pitch unused
+        when ``z_roll_pitch`` is ``terrain``)."""
         if self.fixed_xy_yaw is not None:
             x, y, yaw = self.fixed_xy_yaw
             return np.array([x, y, 0.0, 0.0, 0.0, yaw])
         return rng.normal(np.asarray(self.mean), np.asarray(self.std))
+
+
+class SpeedBumpConfig(_Model):
+    """A speed bump on the floor: a triangular prism (the paper's Site 2': 1000 x 350 x 50 mm).
+
+    ``center_xy`` (m, map) is the middle of its ridge; ``yaw_deg`` the direction of its length
+    (ridge) axis in the map (90 = along map y, across a base driving along x). Its cross
+    section is an isosceles triangle ``width_m`` wide and ``height_m`` high.
+    """
+
+    center_xy: list[float]
+    yaw_deg: float = 90.0
+    length_m: float = Field(1.0, gt=0)
+    width_m: float = Field(0.35, gt=0)
+    height_m: float = Field(0.05, gt=0)
+
+    @field_validator("center_xy", mode="before")
+    @classmethod
+    def _c(cls, v: Any) -> list[float]:
+        return _vec(v, 2, "terrain.speed_bump.center_xy")
+
+
+class TerrainConfig(_Model):
+    """The ground the base stands on: the floor (z = 0) plus an optional speed bump.
+
+    The base touches the ground at ``wheel_contacts_xy`` (m, mobile frame: its wheels and
+    casters) and settles on the lowest plane that no contact penetrates, at ``com_xy``
+    (drivers.sim.terrain.settle_on_terrain). Used when ``parking_error.z_roll_pitch`` is
+    ``terrain`` (and for the start pose when there is a speed bump).
+    """
+
+    speed_bump: SpeedBumpConfig | None = None
+    wheel_contacts_xy: list[list[float]] = Field(
+        default_factory=lambda: [[0.22, 0.20], [0.22, -0.20], [-0.22, 0.20], [-0.22, -0.20]])
+    com_xy: list[float] = Field(default_factory=lambda: [0.0, 0.0])
+
+    @field_validator("wheel_contacts_xy", mode="before")
+    @classmethod
+    def _w(cls, v: Any) -> list[list[float]]:
+        arr = np.asarray(v, dtype=float)
+        if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] < 3 or not np.all(np.isfinite(arr)):
+            raise ValueError("terrain.wheel_contacts_xy: expected at least 3 [x, y] points (m)")
+        return arr.tolist()
+
+    @field_validator("com_xy", mode="before")
+    @classmethod
+    def _com(cls, v: Any) -> list[float]:
+        return _vec(v, 2, "terrain.com_xy")
+
+
+class MeshSceneConfig(_Model):
+    """A user scene from a mesh file (``scene: mesh``): PLY or OBJ (Open3D ``read_triangle_mesh``).
+
+    Colour per ray hit: the texture (OBJ + MTL ``map_Kd``) sampled at the hit's uv when the
+    mesh has one, else vertex colours interpolated at the hit, else ``default_rgb``.
+    ``T_map_mesh`` places it (pose: [x, y, z, roll, pitch, yaw] m/deg or 4x4), ``scale``
+    scales it first (e.g. 0.001 for a file in mm). ``add_floor`` adds the grey floor at z = 0.
+    A relative ``path`` is relative to the world file.
+    """
+
+    path: str = Field(min_length=1)
+    T_map_mesh: list[list[float]] = Field(default_factory=lambda: np.eye(4).tolist())
+    scale: float = Field(1.0, gt=0)
+    add_floor: bool = True
+    default_rgb: list[float] = Field(default_factory=lambda: [0.7, 0.7, 0.7])
+
+    @field_validator("T_map_mesh", mode="before")
+    @classmethod
+    def _pose(cls, v: Any) -> list[list[float]]:
+        return _pose_to_matrix(v, "mesh.T_map_mesh")
+
+    @field_validator("default_rgb", mode="before")
+    @classmethod
+    def _rgb(cls, v: Any) -> list[float]:
+        out = _vec(v, 3, "mesh.default_rgb")
+        if min(out) < 0 or max(out) > 1:
+            raise ValueError("mesh.default_rgb: values in [0, 1]")
+        return out
+
+    def T_map_mesh_T(self) -> np.ndarray:
+        return np.array(self.T_map_mesh, dtype=float)
 
 
 class SamplingCameraLandmark(_Model):
@@ -241,7 +459,11 @@ class SamplingCameraLandmark(_Model):
 
 
 class ValveLandmark(_Model):
-    """The valve handwheel in the map: centre (m), unit axis (facing the robot), rim radius (m)."""
+    """The path target in the map: centre (m), unit axis (toward the robot), rim radius (m).
+
+    For the valve scenes the handwheel; for the plane scenes (A.x, B.x) a circle to trace
+    just above the plane (axis = the plane's normal, +z).
+    """
 
     center: list[float]
     axis: list[float]
@@ -263,29 +485,111 @@ class ValveLandmark(_Model):
 
 
 class DemoLandmarks(_Model):
-    """Landmarks of the demo world (LAYOUT.md) used by the teach script and the tests."""
+    """Landmarks of a scene used by the teach script and the tests: the sampling camera pose
+    and the path target (``valve``). Defaults: the workbench (LAYOUT.md)."""
 
     sampling_camera: SamplingCameraLandmark = SamplingCameraLandmark(
         position=[0.50, 0.0, 0.95], look_at=[0.50 + 0.9 * np.cos(np.radians(30)), 0.0, 0.50])
     valve: ValveLandmark = ValveLandmark(center=[0.79, 0.15, 0.70], axis=[-1.0, 0.0, 0.0], radius=0.05)
 
 
+#: Scene names of ``WorldConfig.scene``: the LAYOUT.md workbench, the paper's sites, its
+#: appendix ablation scenes, and a user mesh.
+SCENE_NAMES: tuple[str, ...] = ("workbench", "site1", "site2", "A.0", "A.1", "A.2", "A.3",
+                                "B.0", "B.1", "B.2", "B.3", "mesh")
+SceneName = Literal["workbench", "site1", "site2", "A.0", "A.1", "A.2", "A.3", "B.0", "B.1", "B.2", "B.3", "mesh"]
+
+#: One-line descriptions, and whether the paper's experiment uses colour (A.0, B.0: ICP without colour).
+SCENE_INFO: dict[str, dict[str, Any]] = {
+    "workbench": {"description": "LAYOUT.md demo workbench: container with valve, cups, bottles, box, tapes, "
+                                 "textured back panel", "use_color": True},
+    "site1": {"description": "Site 1 (plant extract workshop): two liquid containers with valves, cups, small "
+                             "bottles, a desk, logo and lettering on tape", "use_color": True},
+    "site2": {"description": "Site 2 (quality inspection): reagent bottles, droppers, a waste container with a "
+                             "drain valve, test tubes in a stand, lettering on tape", "use_color": True},
+    "A.0": {"description": "A.1 without colour (ICP in place of coloured ICP)", "use_color": False},
+    "A.1": {"description": "a single plane of one pure colour", "use_color": True},
+    "A.2": {"description": "A.1 with one small red dot", "use_color": True},
+    "A.3": {"description": "A.1 with three richly textured printed sheets", "use_color": True},
+    "B.0": {"description": "B.1 without colour (ICP in place of coloured ICP)", "use_color": False},
+    "B.1": {"description": "the plane with more geometry (boxes, cylinder, wedge, ball), one pure colour",
+            "use_color": True},
+    "B.2": {"description": "B.1 with one small red dot", "use_color": True},
+    "B.3": {"description": "B.1 with three richly textured printed sheets", "use_color": True},
+    "mesh": {"description": "a user mesh (PLY / OBJ with vertex colours or a texture)", "use_color": True},
+}
+
+#: The ablation scenes' plane (a table top, z up) and its sampling pose: 48 deg down from 0.6 m.
+PLANE_TOP_Z = 0.50
+_PLANE_DEMO = DemoLandmarks(
+    sampling_camera=SamplingCameraLandmark(position=[0.55, 0.0, 0.95], look_at=[0.95, 0.0, 0.50]),
+    valve=ValveLandmark(center=[0.85, 0.0, PLANE_TOP_Z + 0.02], axis=[0.0, 0.0, 1.0], radius=0.05))
+_SITE2_DEMO = DemoLandmarks(
+    valve=ValveLandmark(center=[0.80, -0.12, 0.66], axis=[-1.0, 0.0, 0.0], radius=0.04))
+
+
+def default_demo_landmarks(scene: str) -> DemoLandmarks:
+    """The demo landmarks of a built-in scene (``mesh`` has none: give ``demo`` explicitly)."""
+    if scene in ("workbench", "site1"):
+        return DemoLandmarks()
+    if scene == "site2":
+        return _SITE2_DEMO
+    if scene[:2] in ("A.", "B."):
+        return _PLANE_DEMO
+    raise ValueError(f"scene {scene!r} has no default demo landmarks; give demo.sampling_camera and demo.valve")
+
+
+#: The world's default TRUE hand-eye: the robot config's believed one (configs/robots/sim.yaml,
+#: [0, 0.07, 0.03, 0, 0, 0]) off by ~1.05 mm and ~0.28 deg, a typical hand-eye calibration error.
+DEFAULT_TRUE_T_TCP_CAMERA_XYZRPY = [0.0006, 0.0707, 0.0305, 0.20, -0.15, 0.12]
+
+
 class WorldConfig(_Model):
-    """One simulated world: robot, truth of the mounting transforms, camera, noise, clock, seed."""
+    """One simulated world: robot, scene, truth of the mounting transforms, camera and sensor
+    model, arm error model, terrain, parking errors, clock, seed, demo landmarks.
+
+    ``demo`` defaults to the scene's landmarks (``default_demo_landmarks``); a ``mesh`` scene
+    must give ``mesh`` and ``demo``.
+    """
 
     version: Literal[1] = 1
     robot_id: str = Field("sim", min_length=1, pattern=r"^[A-Za-z0-9_\-]+$")
-    scene: Literal["workbench"] = "workbench"
+    scene: SceneName = "workbench"
+    mesh: MeshSceneConfig | None = None
     T_mobile_base: list[list[float]] = Field(default_factory=lambda: _pose_to_matrix([0.25, 0, 0.55, 0, 0, 0], "T_mobile_base"))
-    T_tcp_camera: list[list[float]] = Field(default_factory=lambda: _pose_to_matrix([0.0, 0.07, 0.03, 0, 0, 0], "T_tcp_camera"))
+    T_tcp_camera: list[list[float]] = Field(
+        default_factory=lambda: _pose_to_matrix(DEFAULT_TRUE_T_TCP_CAMERA_XYZRPY, "T_tcp_camera"))
     T_map_mobile_start: list[list[float]] = Field(default_factory=lambda: np.eye(4).tolist())
     camera: CameraConfig = CameraConfig()
     arm: ArmConfig = ArmConfig()
     base: BaseConfig = BaseConfig()
+    terrain: TerrainConfig = TerrainConfig()
     parking_error: ParkingErrorConfig = Field(default_factory=ParkingErrorConfig)
     speedup: float = Field(10.0, gt=0, description="simulated seconds per wall second; 1.0 = real time")
     seed: int | None = 0
     demo: DemoLandmarks = DemoLandmarks()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _scene_defaults(cls, data: Any) -> Any:
+        if isinstance(data, dict) and "demo" not in data:
+            scene = data.get("scene", "workbench")
+            if scene == "mesh":
+                raise ValueError("demo: a mesh scene needs demo.sampling_camera and demo.valve")
+            if scene in SCENE_NAMES:
+                data = {**data, "demo": default_demo_landmarks(scene)}
+        return data
+
+    @model_validator(mode="after")
+    def _check(self) -> "WorldConfig":
+        if self.scene == "mesh" and self.mesh is None:
+            raise ValueError("mesh: scene 'mesh' needs a mesh section (path, ...)")
+        if self.scene != "mesh" and self.mesh is not None:
+            raise ValueError(f"mesh: given but scene is {self.scene!r} (set scene: mesh)")
+        if self.parking_error.preset == "site2p" and self.terrain.speed_bump is None:
+            raise ValueError("terrain.speed_bump: parking_error.preset site2p parks on a speed bump; "
+                             "give terrain.speed_bump (e.g. configs/sim/site2p.yaml)")
+        return self
 
     @field_validator("T_mobile_base", "T_tcp_camera", "T_map_mobile_start", mode="before")
     @classmethod
@@ -301,19 +605,68 @@ class WorldConfig(_Model):
     def T_map_mobile_start_T(self) -> np.ndarray:
         return np.array(self.T_map_mobile_start, dtype=float)
 
+    @property
+    def scene_info(self) -> dict[str, Any]:
+        """``{"description", "use_color"}`` of this world's scene (SCENE_INFO)."""
+        return dict(SCENE_INFO[self.scene])
 
-def load_world_config(path: str | Path | None = None, **overrides: Any) -> WorldConfig:
-    """Load a world YAML (None -> configs/sim/demo_world.yaml); ``overrides`` replace top-level keys.
 
-    Raises ``FileNotFoundError`` for a missing file and ``ValueError`` (pydantic
-    ``ValidationError``) naming the field for a bad one.
+#: Named worlds of ``load_world_config(name)``: file stems under configs/sim/.
+WORLD_FILES: dict[str, str] = {
+    "demo": "demo_world.yaml",
+    "demo_world": "demo_world.yaml",
+    "workbench": "demo_world.yaml",
+    "site1": "site1.yaml",
+    "site2": "site2.yaml",
+    "site2p": "site2p.yaml",
+}
+#: Ablation scene names load configs/sim/ablation.yaml with ``scene`` set to the name.
+ABLATION_SCENES: tuple[str, ...] = ("A.0", "A.1", "A.2", "A.3", "B.0", "B.1", "B.2", "B.3")
+
+
+def world_names() -> list[str]:
+    """Every name ``load_world_config`` accepts besides a path."""
+    return sorted(WORLD_FILES) + list(ABLATION_SCENES)
+
+
+def _resolve_name(name_or_path: str | Path | None) -> tuple[Path, dict[str, Any]]:
+    if name_or_path is None:
+        return DEFAULT_WORLD_PATH, {}
+    if isinstance(name_or_path, str) and name_or_path in WORLD_FILES:
+        return CONFIGS_DIR / "sim" / WORLD_FILES[name_or_path], {}
+    if isinstance(name_or_path, str) and name_or_path in ABLATION_SCENES:
+        return CONFIGS_DIR / "sim" / "ablation.yaml", {"scene": name_or_path}
+    p = Path(name_or_path)
+    if not p.exists() and isinstance(name_or_path, str) and "/" not in name_or_path and p.suffix == "":
+        raise FileNotFoundError(f"{name_or_path!r}: no such world file and not a world name "
+                                f"(names: {', '.join(world_names())})")
+    return p, {}
+
+
+def load_world_config(name_or_path: str | Path | None = None, **overrides: Any) -> WorldConfig:
+    """Load a world: a YAML path, a name, or None (configs/sim/demo_world.yaml).
+
+    Names (``world_names()``): ``demo`` / ``workbench`` (demo_world.yaml), ``site1``,
+    ``site2``, ``site2p`` (configs/sim/<name>.yaml), and the ablation scenes ``A.0`` ..
+    ``B.3`` (configs/sim/ablation.yaml with that scene). ``overrides`` replace top-level
+    keys; overriding ``scene`` without ``demo`` drops the file's ``demo`` so the new scene's
+    default landmarks apply. A relative ``mesh.path`` is resolved against the file's folder.
+
+    Raises ``FileNotFoundError`` for a missing file / unknown name and ``ValueError``
+    (pydantic ``ValidationError``) naming the field for a bad one.
     """
-    p = Path(path) if path is not None else DEFAULT_WORLD_PATH
+    p, name_over = _resolve_name(name_or_path)
     with open(p, encoding="utf-8") as f:
         data = yaml.safe_load(f)
     if data is None:
         data = {}
     if not isinstance(data, dict):
         raise ValueError(f"{p}: expected a mapping at the top level")
+    overrides = {**name_over, **overrides}
+    if "scene" in overrides and "demo" not in overrides and overrides["scene"] != data.get("scene"):
+        data.pop("demo", None)
     data.update(overrides)
+    mesh = data.get("mesh")
+    if isinstance(mesh, dict) and isinstance(mesh.get("path"), str) and not Path(mesh["path"]).is_absolute():
+        data["mesh"] = {**mesh, "path": str((p.parent / mesh["path"]).resolve())}
     return WorldConfig.model_validate(data)

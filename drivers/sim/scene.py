@@ -1,4 +1,8 @@
-"""The demo workbench scene (LAYOUT.md) as Open3D triangle meshes with procedural colours.
+"""The simulator's scenes as Open3D triangle meshes with procedural colours.
+
+``build_scene(config)`` builds the scene named by ``config.scene``: the demo workbench
+(LAYOUT.md, here), the paper's sites (drivers.sim.scenes_sites), its ablation scenes
+(drivers.sim.scenes_ablation) or a user mesh (drivers.sim.scene_mesh).
 
 All geometry is in the map frame (z up, metres). ``Scene`` holds an Open3D
 ``RaycastingScene`` and, per geometry id, the object's name and colour function
@@ -37,7 +41,8 @@ if TYPE_CHECKING:
 
     from drivers.sim.config import ValveLandmark, WorldConfig
 
-__all__ = ["SceneObject", "Scene", "build_scene", "build_workbench_scene", "TEXTURE_SEED"]
+__all__ = ["SceneObject", "Scene", "build_scene", "build_workbench_scene", "workbench_objects", "floor_object",
+           "table_objects", "speed_bump_object", "TEXTURE_SEED"]
 
 #: Textures are generated from this seed (independent of the world seed).
 TEXTURE_SEED = 20240607
@@ -85,8 +90,19 @@ class Scene:
         """Geometry ids of the objects whose name starts with ``prefix``."""
         return [gid for gid, n in self.names.items() if n.startswith(prefix)]
 
-    def shade(self, points_map: np.ndarray, normals_map: np.ndarray, geometry_ids: np.ndarray) -> np.ndarray:
-        """RGB in [0, 1] (N, 3) of hit points: albedo of each object times Lambertian light."""
+    @property
+    def uses_primitives(self) -> bool:
+        """True when a colour function needs the hit triangle and its barycentric uv (mesh scenes)."""
+        return any(getattr(fn, "uses_primitives", False) for fn in self.color_fns.values())
+
+    def shade(self, points_map: np.ndarray, normals_map: np.ndarray, geometry_ids: np.ndarray,
+              primitive_ids: np.ndarray | None = None, primitive_uvs: np.ndarray | None = None) -> np.ndarray:
+        """RGB in [0, 1] (N, 3) of hit points: albedo of each object times Lambertian light.
+
+        A colour function with ``uses_primitives = True`` is called as
+        ``fn(points, normals, primitive_ids, primitive_uvs)`` (the hit triangle and its
+        barycentric coordinates from the ray cast); the others as ``fn(points, normals)``.
+        """
         if points_map.shape[0] == 0:
             return np.empty((0, 3), dtype=np.float32)
         # uint8 ids sort by radix; a miss (INVALID_ID = 2**32 - 1) becomes 255, which has no colour fn
@@ -99,7 +115,13 @@ class Scene:
         ends = np.r_[starts[1:], sorted_ids.size]
         for a, b in zip(starts, ends):
             fn = self.color_fns.get(int(sorted_ids[a]))
-            albedo[a:b] = self.background_rgb if fn is None else fn(P[a:b], N[a:b])
+            if fn is None:
+                albedo[a:b] = self.background_rgb
+            elif getattr(fn, "uses_primitives", False):
+                sel = order[a:b]
+                albedo[a:b] = fn(P[a:b], N[a:b], primitive_ids[sel], primitive_uvs[sel])
+            else:
+                albedo[a:b] = fn(P[a:b], N[a:b])
         out = np.empty_like(albedo)
         out[order] = albedo
         L = self.light_dir_map.astype(np.float32)
@@ -219,30 +241,48 @@ def _valve_objects(valve: "ValveLandmark", rng: np.random.Generator) -> list[Sce
     return objs
 
 
+def floor_object(rng: np.random.Generator) -> SceneObject:
+    """Floor: z = 0 top, +-4 m, grey with faint blobs and faint 0.5 m tile seams (5 mm texels)."""
+    floor_tex = noise_texture(512, 512, rng, base=(0.52, 0.52, 0.50), amp=0.05, cell_px=30, seams_px=100)
+    return _box_obj("floor", (8.0, 8.0, 0.05), (0.0, 0.0, -0.025), floor_tex, 0.005)
+
+
+def table_objects(rng: np.random.Generator, x=TABLE_X, y=TABLE_Y, top_tex: np.ndarray | None = None,
+                  top_texel_m: float = 0.001, top_color_fn: ColorFn | None = None) -> list[SceneObject]:
+    """A table: top (surface at TABLE_TOP_Z; wood by default) and four legs."""
+    z0 = TABLE_TOP_Z
+    cx, cy = sum(x) / 2, sum(y) / 2
+    size = (x[1] - x[0], y[1] - y[0], TABLE_THICKNESS)
+    center = (cx, cy, z0 - TABLE_THICKNESS / 2)
+    if top_color_fn is not None:
+        top = SceneObject("table_top", _box(size, make_T(None, center)), top_color_fn)
+    else:
+        top = _box_obj("table_top", size, center, top_tex if top_tex is not None else wood_texture(700, 1000, rng),
+                       top_texel_m)
+    objs = [top]
+    leg_tex = noise_texture(64, 64, rng, base=(0.35, 0.36, 0.38), amp=0.08, cell_px=8)
+    leg_h = z0 - TABLE_THICKNESS
+    for i, (lx, ly) in enumerate([(x[0] + 0.04, y[0] + 0.04), (x[0] + 0.04, y[1] - 0.04),
+                                  (x[1] - 0.04, y[0] + 0.04), (x[1] - 0.04, y[1] - 0.04)]):
+        objs.append(_box_obj(f"table_leg{i}", (0.05, 0.05, leg_h), (lx, ly, leg_h / 2), leg_tex, 0.004))
+    return objs
+
+
 def build_workbench_scene(config: "WorldConfig | None" = None) -> Scene:
     """The LAYOUT.md workbench: floor, table (top + legs), back panel, container with valve,
     cups, bottles, a box, a tray, a ball, a sticker and coloured tape strips."""
     from drivers.sim.config import WorldConfig
 
     cfg = config if config is not None else WorldConfig()
-    rng = np.random.default_rng(TEXTURE_SEED)
+    return Scene.from_objects(workbench_objects(cfg, np.random.default_rng(TEXTURE_SEED)))
+
+
+def workbench_objects(cfg: "WorldConfig", rng: np.random.Generator) -> list[SceneObject]:
+    """The objects of the LAYOUT.md workbench (textures drawn from ``rng``)."""
     z0 = TABLE_TOP_Z
-    objs: list[SceneObject] = []
-
-    # Floor: z = 0 top, +-4 m, grey with faint blobs and faint 0.5 m tile seams (5 mm texels).
-    floor_tex = noise_texture(512, 512, rng, base=(0.52, 0.52, 0.50), amp=0.05, cell_px=30, seams_px=100)
-    objs.append(_box_obj("floor", (8.0, 8.0, 0.05), (0.0, 0.0, -0.025), floor_tex, 0.005))
-
+    objs: list[SceneObject] = [floor_object(rng)]
     # Table top (wood, 1 mm texels) and four legs.
-    wood = wood_texture(700, 1000, rng)
-    cx, cy = sum(TABLE_X) / 2, sum(TABLE_Y) / 2
-    objs.append(_box_obj("table_top", (TABLE_X[1] - TABLE_X[0], TABLE_Y[1] - TABLE_Y[0], TABLE_THICKNESS),
-                         (cx, cy, z0 - TABLE_THICKNESS / 2), wood, 0.001))
-    leg_tex = noise_texture(64, 64, rng, base=(0.35, 0.36, 0.38), amp=0.08, cell_px=8)
-    leg_h = z0 - TABLE_THICKNESS
-    for i, (lx, ly) in enumerate([(TABLE_X[0] + 0.04, TABLE_Y[0] + 0.04), (TABLE_X[0] + 0.04, TABLE_Y[1] - 0.04),
-                                  (TABLE_X[1] - 0.04, TABLE_Y[0] + 0.04), (TABLE_X[1] - 0.04, TABLE_Y[1] - 0.04)]):
-        objs.append(_box_obj(f"table_leg{i}", (0.05, 0.05, leg_h), (lx, ly, leg_h / 2), leg_tex, 0.004))
+    objs.extend(table_objects(rng))
 
     # Back panel: local x = -y(map) from its left edge seen from the robot, local y = down from its top,
     # local z = +x(map) into the panel. 2 mm texels: 800 x 500 px for 1.6 x 1.0 m.
@@ -315,9 +355,43 @@ def build_workbench_scene(config: "WorldConfig | None" = None) -> Scene:
     objs.append(_box_obj("sticker", (0.10, 0.10, tape_h), (0.76, -0.48, zt),
                          checker_texture(100, 100, [(0.1, 0.1, 0.1), (0.95, 0.95, 0.95), (0.95, 0.85, 0.1)], 12), 0.001,
                          yaw_deg=10.0))
-    return Scene.from_objects(objs)
+    return objs
+
+
+def speed_bump_object(config: "WorldConfig") -> SceneObject | None:
+    """The terrain's speed bump (rubber: black with yellow stripes), or None."""
+    from drivers.sim.terrain import speed_bump_mesh
+
+    b = config.terrain.speed_bump
+    if b is None:
+        return None
+    T = make_T(_Rz(b.yaw_deg), (b.center_xy[0], b.center_xy[1], 0.0))
+    tex = stripes_texture(64, 256, (0.1, 0.1, 0.1), (0.9, 0.75, 0.1), 24, 90)
+    return SceneObject("speed_bump", speed_bump_mesh(b), TriplanarMap(inv_T(T), tex, 0.004))
 
 
 def build_scene(config: "WorldConfig | None" = None) -> Scene:
-    """The scene named by ``config.scene`` (only "workbench" exists)."""
-    return build_workbench_scene(config)
+    """The scene named by ``config.scene`` (drivers.sim.config.SCENE_NAMES), plus the terrain's
+    speed bump when there is one. Textures come from ``TEXTURE_SEED``, not the world's seed."""
+    from drivers.sim.config import WorldConfig
+
+    cfg = config if config is not None else WorldConfig()
+    rng = np.random.default_rng(TEXTURE_SEED)
+    if cfg.scene == "workbench":
+        objs = workbench_objects(cfg, rng)
+    elif cfg.scene in ("site1", "site2"):
+        from drivers.sim.scenes_sites import site1_objects, site2_objects
+
+        objs = site1_objects(cfg, rng) if cfg.scene == "site1" else site2_objects(cfg, rng)
+    elif cfg.scene == "mesh":
+        from drivers.sim.scene_mesh import mesh_scene_objects
+
+        objs = mesh_scene_objects(cfg.mesh, rng)
+    else:
+        from drivers.sim.scenes_ablation import ablation_objects
+
+        objs = ablation_objects(cfg.scene, rng)
+    bump = speed_bump_object(cfg)
+    if bump is not None:
+        objs.append(bump)
+    return Scene.from_objects(objs)

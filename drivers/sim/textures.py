@@ -32,6 +32,10 @@ __all__ = [
     "PlanarMap",
     "TriplanarMap",
     "CylindricalMap",
+    "printed_sheet_texture",
+    "UniformColor",
+    "Decal",
+    "PlaneDecals",
 ]
 
 
@@ -356,4 +360,83 @@ class CylindricalMap:
         if np.any(cap):
             tex = self.cap_texture if self.cap_texture is not None else self.texture
             out[cap] = sample_bilinear(tex, p[cap, 0] / self.texel_m, p[cap, 1] / self.texel_m, wrap=True)
+        return out
+
+
+def printed_sheet_texture(h: int, w: int, rng: np.random.Generator, kind: int = 0) -> np.ndarray:
+    """A richly printed sheet of paper (white margin; posters, lettering, checkers, colour noise).
+
+    ``kind`` 0, 1, 2 give three different layouts (the ablation scenes' "three printed sheets").
+    """
+    img = np.ones((h, w, 3), dtype=np.float32) * np.float32(0.97)
+    m = max(2, int(0.04 * min(h, w)))
+    ih, iw = h - 2 * m, w - 2 * m
+    if kind == 0:
+        _paste(img, _blobs(ih * 2 // 3, iw, rng, 18), m, m)
+        _paste(img, lettering_texture(ih - ih * 2 // 3, iw, rng, glyph_px=3), m + ih * 2 // 3, m)
+    elif kind == 1:
+        _paste(img, checker_texture(ih // 2, iw, [(0.9, 0.1, 0.1), (0.1, 0.6, 0.2), (0.1, 0.2, 0.8),
+                                                 (0.95, 0.85, 0.1), (0.1, 0.1, 0.1)], max(4, iw // 12)), m, m)
+        _paste(img, lettering_texture(ih - ih // 2, iw, rng, bg=(0.1, 0.3, 0.6), ink=(1.0, 1.0, 0.9), glyph_px=4),
+               m + ih // 2, m)
+    else:
+        n = np.stack([value_noise(ih, iw, max(8.0, iw / 10), rng, octaves=4) for _ in range(3)], axis=-1)
+        _paste(img, np.clip(0.1 + 0.9 * n, 0, 1), m, m)
+        _paste(img, _blobs(ih // 3, iw // 2, rng, 10), m + ih // 3, m + iw // 4)
+    return np.clip(img, 0, 1).astype(np.float32)
+
+
+@dataclass
+class UniformColor:
+    """One pure colour everywhere."""
+
+    rgb: tuple[float, float, float]
+
+    def __call__(self, points_map: np.ndarray, normals_map: np.ndarray) -> np.ndarray:
+        out = np.empty((points_map.shape[0], 3), dtype=np.float32)
+        out[:] = np.asarray(self.rgb, dtype=np.float32)
+        return out
+
+
+@dataclass
+class Decal:
+    """A printed sheet on a plane: centre (m) and yaw (deg) in the plane's local x, y; size (m)."""
+
+    center: tuple[float, float]
+    yaw_deg: float
+    size: tuple[float, float]
+    texture: np.ndarray
+
+
+@dataclass
+class PlaneDecals:
+    """A plane of one colour with exact dots and printed sheets, in its local x, y (z = normal).
+
+    Dots ``(x, y, radius, rgb)`` are evaluated exactly per hit (a sharp edge at any distance);
+    sheets sample their texture bilinearly (texel = size / texture pixels).
+    """
+
+    T_object_map: np.ndarray
+    base_rgb: tuple[float, float, float]
+    dots: list[tuple[float, float, float, tuple[float, float, float]]]
+    decals: list[Decal]
+
+    def __call__(self, points_map: np.ndarray, normals_map: np.ndarray) -> np.ndarray:
+        p, _ = _to_local(self.T_object_map, points_map, normals_map)
+        out = np.empty((p.shape[0], 3), dtype=np.float32)
+        out[:] = np.asarray(self.base_rgb, dtype=np.float32)
+        x, y = p[:, 0], p[:, 1]
+        for d in self.decals:
+            c, s = np.cos(np.radians(d.yaw_deg)), np.sin(np.radians(d.yaw_deg))
+            lx = (x - d.center[0]) * c + (y - d.center[1]) * s
+            ly = -(x - d.center[0]) * s + (y - d.center[1]) * c
+            inside = (np.abs(lx) <= d.size[0] / 2) & (np.abs(ly) <= d.size[1] / 2)
+            if np.any(inside):
+                th, tw = d.texture.shape[:2]
+                u = (lx[inside] + d.size[0] / 2) / d.size[0] * tw
+                v = (ly[inside] + d.size[1] / 2) / d.size[1] * th
+                out[inside] = sample_bilinear(d.texture, u, v, wrap=False)
+        for cx, cy, r, rgb in self.dots:
+            inside = (x - cx) ** 2 + (y - cy) ** 2 <= r * r
+            out[inside] = np.asarray(rgb, dtype=np.float32)
         return out

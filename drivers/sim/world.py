@@ -1,9 +1,17 @@
 """One simulated world shared by the sim base, arm and camera: the TRUE state and the sim clock.
 
 Frames (DESIGN.md §3): ``T_map_mobile`` (mobile base in the map), ``T_mobile_base``
-(arm base on the mobile base, true mounting), ``T_base_tcp = fk(q)``, ``T_tcp_camera``
-(TRUE hand-eye; a robot config may believe another). Metres, radians; parking errors
+(arm base on the mobile base, true mounting), ``T_base_tcp``, ``T_tcp_camera``
+(TRUE hand-eye; the robot config believes another). Metres, radians; parking errors
 ``[x, y, z, roll, pitch, yaw]`` in metres and degrees.
+
+Truth vs belief: ``kinematics`` is the arm's NOMINAL model (what its driver reports),
+``true_kinematics`` the real one (drivers.sim.arm_model); every TRUE pose here (truth,
+camera pose) uses the true model with the joints the arm really holds: the commanded ones
+plus, at rest and at each recorded waypoint, the repeatability noise
+(``arm.repeatability_joint_std_rad``). With a speed bump (``terrain``) the base is set down
+on the ground (drivers.sim.terrain) at the start and, when ``parking_error.z_roll_pitch`` is
+``terrain``, after each navigation.
 
 Sim clock: ``sim_time() = (wall time since start) * speedup`` (simulated seconds).
 Motions and navigations are evaluated lazily from the clock: every query first
@@ -28,7 +36,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from drivers.clients import MotionState
+from drivers.sim.arm_model import TrueArmKinematics
 from drivers.sim.config import WorldConfig
+from drivers.sim.terrain import settle_on_terrain
 from mmpa_bt.geometry import T_from_xyzrpy, inv_T, make_T, xyzrpy_from_T
 from mmpa_bt.kinematics import kinematics_for
 
@@ -115,33 +125,41 @@ class SimWorld:
 
     ``clock`` is the wall-time source (seconds, monotonic; default ``time.monotonic``);
     tests may inject a manual one. RNG streams (from ``config.seed``): ``parking_rng``
-    draws parking errors, ``camera_rng`` sensor noise, independent of each other.
+    draws parking errors, ``camera_rng`` sensor noise, ``arm_rng`` the arm's repeatability,
+    independent of each other.
     """
 
     def __init__(self, config: WorldConfig | None = None, clock: Callable[[], float] | None = None,
                  scene: "Scene | None" = None):
         self.config = config if config is not None else WorldConfig()
-        self.kinematics = kinematics_for(self.config.arm.model)
+        self.kinematics = kinematics_for(self.config.arm.model)          # nominal (the driver's)
+        self.true_kinematics = TrueArmKinematics(self.kinematics, self.config.arm.true_dh_error)
         self.lock = threading.RLock()
         self._clock = clock if clock is not None else time.monotonic
         self._wall0 = self._clock()
         ss = np.random.SeedSequence(self.config.seed)
-        park_ss, cam_ss = ss.spawn(2)
+        park_ss, cam_ss, arm_ss = ss.spawn(3)
         self.parking_rng = np.random.default_rng(park_ss)
         self.camera_rng = np.random.default_rng(cam_ss)
+        self.arm_rng = np.random.default_rng(arm_ss)
         self._T_mobile_base = self.config.T_mobile_base_T()
         self._T_tcp_camera = self.config.T_tcp_camera_T()
-        self._T_map_mobile = self.config.T_map_mobile_start_T()
+        T_start = self.config.T_map_mobile_start_T()
+        if self.config.terrain.speed_bump is not None:
+            T_start = self._settle(T_start)
+        self._T_map_mobile = T_start
         q0 = np.asarray(self.config.arm.initial_q, dtype=float)
         if not self.kinematics.within_limits(q0):
             raise ValueError(f"arm.initial_q {q0.tolist()} is outside the joint limits")
         self._q = q0
+        self._q_rest_error = self._repeatability_noise()   # true - commanded joints while at rest
         self._motion: JointMotion | None = None        # the current (running or last) arm motion
         self._motions: dict[str, JointMotion] = {}
         self._motion_truth: dict[str, dict[str, Any]] = {}
         self._nav: Navigation | None = None
         self._navs: dict[str, Navigation] = {}
         self._parking_override: np.ndarray | None = None
+        self._parking_override_exact = False
         self._counter = 0
         self._scene = scene
         self._scene_lock = threading.Lock()
@@ -150,6 +168,21 @@ class SimWorld:
     def sim_time(self) -> float:
         """Simulated seconds since the world started."""
         return (self._clock() - self._wall0) * self.config.speedup
+
+    def _repeatability_noise(self, n: int | None = None) -> np.ndarray:
+        std = self.config.arm.repeatability_joint_std_rad
+        shape = (6,) if n is None else (n, 6)
+        return self.arm_rng.normal(0.0, std, shape) if std > 0 else np.zeros(shape)
+
+    def _settle(self, T_map_mobile_planar: np.ndarray) -> np.ndarray:
+        """The base set down on the terrain at the planar part (x, y, yaw) of a pose."""
+        T = np.asarray(T_map_mobile_planar, dtype=float)
+        yaw = float(np.degrees(np.arctan2(T[1, 0], T[0, 0])))
+        return settle_on_terrain(self.config.terrain, float(T[0, 3]), float(T[1, 3]), yaw)
+
+    def true_fk(self, q: np.ndarray) -> np.ndarray:
+        """TRUE ``T_base_tcp`` of joints ``q`` (rad) with the true kinematics (no repeatability noise)."""
+        return self.true_kinematics.fk(q)
 
     def _next_id(self, prefix: str) -> str:
         self._counter += 1
@@ -169,18 +202,22 @@ class SimWorld:
         q = m.q_knots[-1].copy() if state == MotionState.SUCCEEDED else m.q_at(t_rel)
         m.state, m.t_end_actual, m.q_final = state, float(t_rel), q
         self._q = q
+        self._q_rest_error = self._repeatability_noise()
         reached = m.waypoints_t <= t_rel + 1e-12
-        fk = self.kinematics.fk
+        q_reached = m.waypoints_q[reached]
+        T_true = self.true_kinematics.fk_many(q_reached + self._repeatability_noise(len(q_reached))) \
+            if len(q_reached) else np.zeros((0, 4, 4))
         self._motion_truth[m.id] = {
             "state": state.value,
             "n_waypoints": int(len(m.waypoints_t)),
             "n_reached": int(np.count_nonzero(reached)),
             "t_start_sim": m.t_start,
             "t_end_sim": m.t_start + float(t_rel),
-            # TRUE world TCP pose at each waypoint that was reached (all of them when succeeded)
-            "T_map_tcp": [_T_list(m.T_map_base @ fk(qi)) for qi in m.waypoints_q[reached]],
+            # TRUE world TCP pose at each waypoint that was reached (all of them when succeeded):
+            # true kinematics, joints with repeatability noise
+            "T_map_tcp": [_T_list(m.T_map_base @ Ti) for Ti in T_true],
             "q_final": q.tolist(),
-            "T_map_tcp_final": _T_list(m.T_map_base @ fk(q)),
+            "T_map_tcp_final": _T_list(m.T_map_base @ self.true_kinematics.fk(q + self._q_rest_error)),
         }
 
     def _finish_nav(self, n: Navigation, t_rel: float, state: MotionState) -> None:
@@ -195,13 +232,20 @@ class SimWorld:
 
     # ------------------------------------------------------------------ true state
     def q(self) -> np.ndarray:
-        """Current TRUE joints (rad), interpolated while a motion runs."""
+        """Current joints (rad) as the encoders read them (commanded), interpolated while a motion runs."""
         with self.lock:
             now = self._now()
             m = self._motion
             if m is not None and m.state == MotionState.RUNNING:
                 return m.q_at(now - m.t_start)
             return self._q.copy()
+
+    def q_true(self) -> np.ndarray:
+        """Current TRUE joints (rad): ``q()`` plus the repeatability error while at rest."""
+        with self.lock:
+            q = self.q()
+            moving = self._motion is not None and self._motion.state == MotionState.RUNNING
+            return q if moving else q + self._q_rest_error
 
     def T_map_mobile(self) -> np.ndarray:
         """TRUE pose of the mobile base in the map (interpolated while navigating)."""
@@ -224,11 +268,16 @@ class SimWorld:
             return self.T_map_mobile() @ self._T_mobile_base
 
     def T_base_tcp(self) -> np.ndarray:
+        """TRUE tool pose in the arm base (true kinematics, true joints)."""
+        return self.true_kinematics.fk(self.q_true())
+
+    def T_base_tcp_nominal(self) -> np.ndarray:
+        """What the arm driver reports: nominal ``fk(q)`` of the encoder joints."""
         return self.kinematics.fk(self.q())
 
     def T_map_tcp(self) -> np.ndarray:
         with self.lock:
-            return self.T_map_base() @ self.kinematics.fk(self.q())
+            return self.T_map_base() @ self.T_base_tcp()
 
     def T_map_camera(self) -> np.ndarray:
         with self.lock:
@@ -301,21 +350,26 @@ class SimWorld:
             if self.arm_moving():
                 raise RuntimeError("reset_arm: the arm is moving")
             self._q = q.copy()
+            self._q_rest_error = self._repeatability_noise()
 
     # ------------------------------------------------------------------ navigation
     def set_parking_error_override(self, error: np.ndarray | list[float] | None) -> None:
         """Park exactly at ``goal @ T_from_xyzrpy(error)`` from now on: ``error`` is [x, y, yaw]
-        (m, m, deg) or [x, y, z, roll, pitch, yaw] (m, deg); None returns to the configuration."""
+        (m, m, deg; on terrain: that planar pose set down on the ground) or [x, y, z, roll,
+        pitch, yaw] (m, deg; always exact); None returns to the configuration."""
         with self.lock:
             if error is None:
                 self._parking_override = None
+                self._parking_override_exact = False
                 return
             e = np.asarray(error, dtype=float)
+            exact = e.shape == (6,)
             if e.shape == (3,):
                 e = np.array([e[0], e[1], 0.0, 0.0, 0.0, e[2]])
             if e.shape != (6,) or not np.all(np.isfinite(e)):
                 raise ValueError(f"parking error override: expected 3 or 6 finite numbers, got {error!r}")
             self._parking_override = e
+            self._parking_override_exact = exact
 
     def draw_parking_error(self) -> np.ndarray:
         """The next parking error [x, y, z, roll, pitch, yaw] (m, deg): override, fixed, or drawn."""
@@ -330,12 +384,32 @@ class SimWorld:
             now = self._now()
             goal = np.asarray(T_map_mobile_goal, dtype=float)
             err = np.asarray(parking_error_xyzrpy, dtype=float)
+            T_final = self._parked_pose(goal, err)
+            if self.config.parking_error.z_roll_pitch == "terrain" and not self._parking_override_exact:
+                err = xyzrpy_from_T(inv_T(goal) @ T_final)
             n = Navigation(id=self._next_id("nav"), t_start=now, duration=self.config.base.navigation_duration_s,
                            T_start=self._T_map_mobile.copy(), T_goal=goal.copy(),
-                           T_final=goal @ T_from_xyzrpy(err), parking_error_xyzrpy=err.copy())
+                           T_final=T_final, parking_error_xyzrpy=err.copy())
             self._nav = n
             self._navs[n.id] = n
             return n.id
+
+    def _parked_pose(self, goal: np.ndarray, err: np.ndarray) -> np.ndarray:
+        """Where the base parks for ``goal`` and error ``err`` [x, y, z, roll, pitch, yaw] (m, deg).
+
+        ``drawn``: ``goal @ T_from_xyzrpy(err)``. ``terrain``: the planar pose (x, y, yaw of
+        ``goal @ T(err_x, err_y, 0, 0, 0, err_yaw)``) set down on the terrain, then the
+        residual noise [tz, roll, pitch] (``terrain_residual_std``) applied in the base frame.
+        A 6-vector override (``set_parking_error_override``) is always exact."""
+        pe = self.config.parking_error
+        if pe.z_roll_pitch != "terrain" or self._parking_override_exact:
+            return goal @ T_from_xyzrpy(err)
+        planar = goal @ T_from_xyzrpy([err[0], err[1], 0.0, 0.0, 0.0, err[5]])
+        T = self._settle(planar)
+        if pe.fixed_xy_yaw is None and self._parking_override is None:
+            tz, roll, pitch = self.parking_rng.normal(0.0, pe.terrain_residual_std)
+            T = T @ T_from_xyzrpy([0.0, 0.0, tz, roll, pitch, 0.0])
+        return T
 
     def navigation(self, nav_id: str) -> Navigation | None:
         with self.lock:
@@ -359,16 +433,21 @@ class SimWorld:
             self._T_map_mobile = T.copy()
 
     # ------------------------------------------------------------------ truth
-    def truth(self, motion_id: str | None = None, include_motions: bool = True) -> dict[str, Any]:
+    def truth(self, motion_id: str | None = None, include_motions: bool = True,
+              true_fk_q: list | None = None) -> dict[str, Any]:
         """JSON-able ground truth: poses (4x4 lists), joints, the last navigation and its parking
         error, and per finished arm motion the TRUE world TCP pose at each reached waypoint.
-        ``motion_id`` restricts ``motions`` to that one (KeyError if unknown and not finished)."""
+        ``motion_id`` restricts ``motions`` to that one (KeyError if unknown and not finished).
+        ``true_fk_q`` (N, 6) rad adds ``true_fk_T_base_tcp``: the TRUE tool pose in the arm base
+        of those joints (e.g. a taught path's, to place it in the world exactly).
+        ``T_base_tcp`` / ``T_map_tcp`` / ``T_map_camera`` are TRUE; ``T_base_tcp_nominal`` is what
+        the arm driver reports."""
         with self.lock:
             now = self._now()
             q = self.q()
             T_map_mobile = self.T_map_mobile()
             T_map_base = T_map_mobile @ self._T_mobile_base
-            T_base_tcp = self.kinematics.fk(q)
+            T_base_tcp = self.true_kinematics.fk(self.q_true())
             T_map_tcp = T_map_base @ T_base_tcp
             out: dict[str, Any] = {
                 "robot_id": self.config.robot_id,
@@ -378,6 +457,7 @@ class SimWorld:
                 "T_map_base": _T_list(T_map_base),
                 "q": q.tolist(),
                 "T_base_tcp": _T_list(T_base_tcp),
+                "T_base_tcp_nominal": _T_list(self.kinematics.fk(q)),
                 "T_map_tcp": _T_list(T_map_tcp),
                 "T_tcp_camera_true": _T_list(self._T_tcp_camera),
                 "T_map_camera": _T_list(T_map_tcp @ self._T_tcp_camera),
@@ -399,6 +479,11 @@ class SimWorld:
                 elif n.state != MotionState.RUNNING:
                     # cancelled: where the base stopped, relative to the goal (m, deg)
                     out["parking_error_xyzrpy"] = xyzrpy_from_T(inv_T(n.T_goal) @ T_now).tolist()
+            if true_fk_q is not None:
+                Q = np.asarray(true_fk_q, dtype=float)
+                if Q.ndim != 2 or Q.shape[1] != 6 or not np.all(np.isfinite(Q)):
+                    raise ValueError(f"true_fk_q: expected (N, 6) finite joints, got shape {Q.shape}")
+                out["true_fk_T_base_tcp"] = [_T_list(T) for T in self.true_kinematics.fk_many(Q)] if len(Q) else []
             if motion_id is not None:
                 if motion_id not in self._motion_truth:
                     raise KeyError(f"no finished arm motion {motion_id!r}")
