@@ -107,6 +107,10 @@ class RegistrationConfig(BaseModel):
         0.2, ge=0, le=1,
         description="coloured: fraction of target points with a source point within the finest distance AND "
                     "a colour within color_tolerance; below -> failed (e.g. the floor slid onto the scene)")
+    min_color_agreement: float = Field(
+        0.5, ge=0, le=1,
+        description="colour check fails only when color_coverage is also below this x the geometric coverage "
+                    "(a real camera's exposure changes; a wide baseline shrinks the overlap, not the agreement)")
     color_tolerance: float = Field(0.15, gt=0, description="RGB distance (colours in [0, 1]) of a colour match")
     fitness_collapse_ratio: float = Field(0.5, ge=0, le=1,
                                           description="finest fitness below this x coarsest fitness -> failed")
@@ -434,9 +438,11 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
         return result(T, f"low overlap: fitness {fitness:.3f} and target coverage {coverage:.3f} < min_fitness "
                          f"{cfg.min_fitness:.3f} (inlier rmse {rmse * 1000:.1f} mm within {fine_d * 1000:.1f} mm)",
                       fitness, rmse, **kw)
-    if color_coverage is not None and color_coverage < cfg.min_color_coverage:
+    if (color_coverage is not None and color_coverage < cfg.min_color_coverage
+            and color_coverage < cfg.min_color_agreement * coverage):
         return result(T, f"colours disagree: only {color_coverage:.3f} of the target matches in colour "
-                         f"(< min_color_coverage {cfg.min_color_coverage:.3f}; geometric coverage {coverage:.3f})",
+                         f"(< min_color_coverage {cfg.min_color_coverage:.3f}; geometric coverage {coverage:.3f}, "
+                         f"agreement {color_coverage / max(coverage, 1e-9):.2f} < {cfg.min_color_agreement:.2f})",
                       fitness, rmse, **kw)
     if coarse_fitness > 0 and fitness < cfg.fitness_collapse_ratio * coarse_fitness:
         return result(T, f"fitness collapsed between scales: {coarse_fitness:.3f} at "

@@ -9,14 +9,20 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from drivers.clients import ArmClient, BaseClient, CameraClient, DriverError, MotionState
+from drivers.clients import (
+    ArmClient,
+    BaseClient,
+    CameraClient,
+    DriverError,
+    MotionState,
+)
 from drivers.sim.arm import SimArm
 from drivers.sim.base import SimBase
 from drivers.sim.camera import SimCamera, render
 from drivers.sim.config import (
+    DEFAULT_TRUE_T_TCP_CAMERA_XYZRPY,
     PARKING_PRESETS,
     CameraConfig,
-    DEFAULT_TRUE_T_TCP_CAMERA_XYZRPY,
     CameraNoiseConfig,
     DepthNoiseConfig,
     ParkingErrorConfig,
@@ -24,7 +30,13 @@ from drivers.sim.config import (
     load_world_config,
 )
 from drivers.sim.world import SimWorld
-from mmpa_bt.geometry import T_from_xyzrpy, inv_T, make_T, rotation_angle_deg, transform_points
+from mmpa_bt.geometry import (
+    T_from_xyzrpy,
+    inv_T,
+    make_T,
+    rotation_angle_deg,
+    transform_points,
+)
 from mmpa_bt.rgbd import frame_points
 from tests.fakes.clock import ManualClock
 

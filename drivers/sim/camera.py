@@ -17,15 +17,15 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mmpa_bt.rgbd import Intrinsics, RGBDFrame
 from drivers.sim.textures import rotate_points
+from mmpa_bt.rgbd import Intrinsics, RGBDFrame
 
 if TYPE_CHECKING:
     from drivers.sim.config import CameraNoiseConfig
     from drivers.sim.scene import Scene
     from drivers.sim.world import SimWorld
 
-__all__ = ["render", "SimCamera"]
+__all__ = ["SimCamera", "render"]
 
 
 @functools.lru_cache(maxsize=8)
@@ -37,8 +37,8 @@ def _camera_rays(fx: float, fy: float, cx: float, cy: float, width: int, height:
     return d
 
 
-def render(scene: "Scene", T_map_camera: np.ndarray, intrinsics: Intrinsics,
-           noise: "CameraNoiseConfig | None" = None, rng: np.random.Generator | None = None,
+def render(scene: Scene, T_map_camera: np.ndarray, intrinsics: Intrinsics,
+           noise: CameraNoiseConfig | None = None, rng: np.random.Generator | None = None,
            depth_min_m: float = 0.28, depth_max_m: float = 4.0, stamp: float = 0.0,
            color_gains: np.ndarray | None = None) -> RGBDFrame:
     """Render one RGB-D frame of ``scene`` seen from ``T_map_camera`` (4x4, map <- camera optical).
@@ -117,14 +117,14 @@ class SimCamera:
     ``last_render_s`` is the wall time of the last render.
     """
 
-    def __init__(self, world: "SimWorld", scene: "Scene | None" = None):
+    def __init__(self, world: SimWorld, scene: Scene | None = None):
         self._world = world
         self._scene = scene
         self._lock = threading.Lock()       # one render at a time (the noise RNG is not thread-safe)
         self.last_render_s: float = 0.0
 
     @property
-    def scene(self) -> "Scene":
+    def scene(self) -> Scene:
         if self._scene is None:
             self._scene = self._world.scene()
         return self._scene

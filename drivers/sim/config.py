@@ -1,9 +1,13 @@
 """The simulated world's configuration (pydantic, unknown keys forbidden).
 
-A world config fixes everything the simulator needs: the robot id, the TRUE
-mounting transforms (``T_mobile_base``, ``T_tcp_camera``), the start pose of the
-base, the camera model and its noise, the parking-error distribution of the base,
-the sim clock's speed-up, a seed, and the demo world's landmarks (LAYOUT.md).
+A world config fixes everything the simulator needs: the robot id, the scene (built-in or
+a user mesh), the TRUE mounting transforms (``T_mobile_base``, ``T_tcp_camera``: the robot
+config believes its own hand-eye), the start pose of the base, the camera and its D435-like
+sensor model (``camera.noise.depth`` / ``.color``), the arm's error model (true DH
+deviations, repeatability), the terrain (floor + optional speed bump), the parking-error
+distribution of the base, the sim clock's speed-up, a seed, and the scene's demo landmarks.
+configs/sim/README.md documents the YAML interface; ``load_world_config(name_or_path)``
+also takes the names ``demo``, ``site1``, ``site2``, ``site2p`` and ``A.0`` .. ``B.3``.
 
 Poses in the YAML are 6-vectors ``[x, y, z, roll, pitch, yaw]`` (m, degrees,
 extrinsic xyz, as ``mmpa_bt.geometry.T_from_xyzrpy``) or 4x4 nested lists; the
@@ -27,32 +31,32 @@ from mmpa_bt.geometry import T_from_xyzrpy, is_rigid, make_T
 from mmpa_bt.rgbd import Intrinsics
 
 __all__ = [
-    "PARKING_PRESETS",
-    "DepthNoiseConfig",
-    "ColorNoiseConfig",
-    "CameraNoiseConfig",
-    "DHErrorConfig",
-    "SpeedBumpConfig",
-    "TerrainConfig",
-    "MeshSceneConfig",
-    "SCENE_NAMES",
-    "SCENE_INFO",
     "ABLATION_SCENES",
-    "WORLD_FILES",
-    "world_names",
-    "default_demo_landmarks",
+    "CONFIGS_DIR",
     "DEFAULT_TRUE_T_TCP_CAMERA_XYZRPY",
-    "CameraConfig",
+    "DEFAULT_WORLD_PATH",
+    "PARKING_PRESETS",
+    "SCENE_INFO",
+    "SCENE_NAMES",
+    "WORLD_FILES",
     "ArmConfig",
     "BaseConfig",
+    "CameraConfig",
+    "CameraNoiseConfig",
+    "ColorNoiseConfig",
+    "DHErrorConfig",
+    "DemoLandmarks",
+    "DepthNoiseConfig",
+    "MeshSceneConfig",
     "ParkingErrorConfig",
     "SamplingCameraLandmark",
+    "SpeedBumpConfig",
+    "TerrainConfig",
     "ValveLandmark",
-    "DemoLandmarks",
     "WorldConfig",
-    "CONFIGS_DIR",
-    "DEFAULT_WORLD_PATH",
+    "default_demo_landmarks",
     "load_world_config",
+    "world_names",
 ]
 
 #: repo root / configs (drivers/sim/config.py -> parents[2])
@@ -193,7 +197,7 @@ class CameraConfig(_Model):
     noise: CameraNoiseConfig = CameraNoiseConfig()
 
     @model_validator(mode="after")
-    def _check_range(self) -> "CameraConfig":
+    def _check_range(self) -> CameraConfig:
         if self.depth_max_m <= self.depth_min_m:
             raise ValueError("camera: depth_max_m must exceed depth_min_m")
         return self
@@ -340,7 +344,7 @@ class ParkingErrorConfig(_Model):
         return None if v is None else _vec(v, 3, "parking_error.fixed_xy_yaw")
 
     @classmethod
-    def from_preset(cls, name: str, fixed_xy_yaw: list[float] | None = None) -> "ParkingErrorConfig":
+    def from_preset(cls, name: str, fixed_xy_yaw: list[float] | None = None) -> ParkingErrorConfig:
         return cls(preset=name, fixed_xy_yaw=fixed_xy_yaw)
 
     def draw(self, rng: np.random.Generator) -> np.ndarray:
@@ -581,7 +585,7 @@ class WorldConfig(_Model):
         return data
 
     @model_validator(mode="after")
-    def _check(self) -> "WorldConfig":
+    def _check(self) -> WorldConfig:
         if self.scene == "mesh" and self.mesh is None:
             raise ValueError("mesh: scene 'mesh' needs a mesh section (path, ...)")
         if self.scene != "mesh" and self.mesh is not None:
@@ -630,16 +634,20 @@ def world_names() -> list[str]:
 
 
 def _resolve_name(name_or_path: str | Path | None) -> tuple[Path, dict[str, Any]]:
+    """A world file and the overrides a name implies. An existing file wins over a name; a
+    ``Path`` that does not exist is tried as a name too (``mmpa sim --world site2p``)."""
     if name_or_path is None:
         return DEFAULT_WORLD_PATH, {}
-    if isinstance(name_or_path, str) and name_or_path in WORLD_FILES:
-        return CONFIGS_DIR / "sim" / WORLD_FILES[name_or_path], {}
-    if isinstance(name_or_path, str) and name_or_path in ABLATION_SCENES:
-        return CONFIGS_DIR / "sim" / "ablation.yaml", {"scene": name_or_path}
     p = Path(name_or_path)
-    if not p.exists() and isinstance(name_or_path, str) and "/" not in name_or_path and p.suffix == "":
-        raise FileNotFoundError(f"{name_or_path!r}: no such world file and not a world name "
-                                f"(names: {', '.join(world_names())})")
+    name = str(name_or_path)
+    if not p.exists():
+        if name in WORLD_FILES:
+            return CONFIGS_DIR / "sim" / WORLD_FILES[name], {}
+        if name in ABLATION_SCENES:
+            return CONFIGS_DIR / "sim" / "ablation.yaml", {"scene": name}
+        if "/" not in name and p.suffix.lower() not in (".yaml", ".yml"):
+            raise FileNotFoundError(f"{name!r}: no such world file and not a world name "
+                                    f"(names: {', '.join(world_names())})")
     return p, {}
 
 

@@ -20,7 +20,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mmpa_bt.geometry import inv_T, make_T
 from drivers.sim.textures import (
     ColorFn,
     CylindricalMap,
@@ -35,14 +34,24 @@ from drivers.sim.textures import (
     stripes_texture,
     wood_texture,
 )
+from mmpa_bt.geometry import inv_T, make_T
 
 if TYPE_CHECKING:
     import open3d as o3d
 
     from drivers.sim.config import ValveLandmark, WorldConfig
 
-__all__ = ["SceneObject", "Scene", "build_scene", "build_workbench_scene", "workbench_objects", "floor_object",
-           "table_objects", "speed_bump_object", "TEXTURE_SEED"]
+__all__ = [
+    "TEXTURE_SEED",
+    "Scene",
+    "SceneObject",
+    "build_scene",
+    "build_workbench_scene",
+    "floor_object",
+    "speed_bump_object",
+    "table_objects",
+    "workbench_objects",
+]
 
 #: Textures are generated from this seed (independent of the world seed).
 TEXTURE_SEED = 20240607
@@ -58,7 +67,7 @@ class SceneObject:
     """One object: its name, its mesh in the map frame, and its colour function."""
 
     name: str
-    mesh: "o3d.geometry.TriangleMesh"
+    mesh: o3d.geometry.TriangleMesh
     color_fn: ColorFn
 
 
@@ -66,7 +75,7 @@ class SceneObject:
 class Scene:
     """A ray-castable scene: geometry id -> (name, colour function)."""
 
-    raycaster: "o3d.t.geometry.RaycastingScene"
+    raycaster: o3d.t.geometry.RaycastingScene
     color_fns: dict[int, ColorFn]
     names: dict[int, str]
     objects: list[SceneObject] = field(default_factory=list)
@@ -74,7 +83,7 @@ class Scene:
     background_rgb: np.ndarray = field(default_factory=lambda: _BACKGROUND_RGB.copy())
 
     @classmethod
-    def from_objects(cls, objects: list[SceneObject]) -> "Scene":
+    def from_objects(cls, objects: list[SceneObject]) -> Scene:
         import open3d as o3d
 
         rc = o3d.t.geometry.RaycastingScene()
@@ -147,7 +156,7 @@ def _Rz(yaw_deg: float) -> np.ndarray:
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
 
 
-def _box(size, T_map_obj: np.ndarray) -> "o3d.geometry.TriangleMesh":
+def _box(size, T_map_obj: np.ndarray) -> o3d.geometry.TriangleMesh:
     """A box of ``size`` (m) centred on its local origin, placed by ``T_map_obj``."""
     import open3d as o3d
 
@@ -158,7 +167,7 @@ def _box(size, T_map_obj: np.ndarray) -> "o3d.geometry.TriangleMesh":
     return m
 
 
-def _cylinder(radius: float, height: float, T_map_obj: np.ndarray, resolution: int = 48) -> "o3d.geometry.TriangleMesh":
+def _cylinder(radius: float, height: float, T_map_obj: np.ndarray, resolution: int = 48) -> o3d.geometry.TriangleMesh:
     """A closed cylinder along local z, centred on its local origin."""
     import open3d as o3d
 
@@ -167,7 +176,7 @@ def _cylinder(radius: float, height: float, T_map_obj: np.ndarray, resolution: i
     return m
 
 
-def _torus(radius: float, tube: float, T_map_obj: np.ndarray) -> "o3d.geometry.TriangleMesh":
+def _torus(radius: float, tube: float, T_map_obj: np.ndarray) -> o3d.geometry.TriangleMesh:
     import open3d as o3d
 
     m = o3d.geometry.TriangleMesh.create_torus(torus_radius=radius, tube_radius=tube,
@@ -176,7 +185,7 @@ def _torus(radius: float, tube: float, T_map_obj: np.ndarray) -> "o3d.geometry.T
     return m
 
 
-def _sphere(radius: float, T_map_obj: np.ndarray) -> "o3d.geometry.TriangleMesh":
+def _sphere(radius: float, T_map_obj: np.ndarray) -> o3d.geometry.TriangleMesh:
     import open3d as o3d
 
     m = o3d.geometry.TriangleMesh.create_sphere(radius=radius, resolution=24)
@@ -214,7 +223,7 @@ CONTAINER_R = 0.12
 CONTAINER_H = 0.30
 
 
-def _valve_objects(valve: "ValveLandmark", rng: np.random.Generator) -> list[SceneObject]:
+def _valve_objects(valve: ValveLandmark, rng: np.random.Generator) -> list[SceneObject]:
     """Handwheel (rim torus, three spokes, hub) and stem toward -axis into the container."""
     c = np.asarray(valve.center)
     a = np.asarray(valve.axis)
@@ -268,7 +277,7 @@ def table_objects(rng: np.random.Generator, x=TABLE_X, y=TABLE_Y, top_tex: np.nd
     return objs
 
 
-def build_workbench_scene(config: "WorldConfig | None" = None) -> Scene:
+def build_workbench_scene(config: WorldConfig | None = None) -> Scene:
     """The LAYOUT.md workbench: floor, table (top + legs), back panel, container with valve,
     cups, bottles, a box, a tray, a ball, a sticker and coloured tape strips."""
     from drivers.sim.config import WorldConfig
@@ -277,7 +286,7 @@ def build_workbench_scene(config: "WorldConfig | None" = None) -> Scene:
     return Scene.from_objects(workbench_objects(cfg, np.random.default_rng(TEXTURE_SEED)))
 
 
-def workbench_objects(cfg: "WorldConfig", rng: np.random.Generator) -> list[SceneObject]:
+def workbench_objects(cfg: WorldConfig, rng: np.random.Generator) -> list[SceneObject]:
     """The objects of the LAYOUT.md workbench (textures drawn from ``rng``)."""
     z0 = TABLE_TOP_Z
     objs: list[SceneObject] = [floor_object(rng)]
@@ -358,7 +367,7 @@ def workbench_objects(cfg: "WorldConfig", rng: np.random.Generator) -> list[Scen
     return objs
 
 
-def speed_bump_object(config: "WorldConfig") -> SceneObject | None:
+def speed_bump_object(config: WorldConfig) -> SceneObject | None:
     """The terrain's speed bump (rubber: black with yellow stripes), or None."""
     from drivers.sim.terrain import speed_bump_mesh
 
@@ -370,7 +379,7 @@ def speed_bump_object(config: "WorldConfig") -> SceneObject | None:
     return SceneObject("speed_bump", speed_bump_mesh(b), TriplanarMap(inv_T(T), tex, 0.004))
 
 
-def build_scene(config: "WorldConfig | None" = None) -> Scene:
+def build_scene(config: WorldConfig | None = None) -> Scene:
     """The scene named by ``config.scene`` (drivers.sim.config.SCENE_NAMES), plus the terrain's
     speed bump when there is one. Textures come from ``TEXTURE_SEED``, not the world's seed."""
     from drivers.sim.config import WorldConfig

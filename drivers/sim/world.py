@@ -130,7 +130,7 @@ class SimWorld:
     """
 
     def __init__(self, config: WorldConfig | None = None, clock: Callable[[], float] | None = None,
-                 scene: "Scene | None" = None):
+                 scene: Scene | None = None):
         self.config = config if config is not None else WorldConfig()
         self.kinematics = kinematics_for(self.config.arm.model)          # nominal (the driver's)
         self.true_kinematics = TrueArmKinematics(self.kinematics, self.config.arm.true_dh_error)
@@ -209,7 +209,7 @@ class SimWorld:
             if len(q_reached) else np.zeros((0, 4, 4))
         self._motion_truth[m.id] = {
             "state": state.value,
-            "n_waypoints": int(len(m.waypoints_t)),
+            "n_waypoints": len(m.waypoints_t),
             "n_reached": int(np.count_nonzero(reached)),
             "t_start_sim": m.t_start,
             "t_end_sim": m.t_start + float(t_rel),
@@ -304,7 +304,7 @@ class SimWorld:
             m = self._motion
             return m.id if m is not None and m.state == MotionState.RUNNING else None
 
-    def scene(self) -> "Scene":
+    def scene(self) -> Scene:
         """The world's scene, built on first use (open3d)."""
         with self._scene_lock:          # not the world lock: building takes ~1 s
             if self._scene is None:
