@@ -172,12 +172,18 @@ def truth_section(conn, bundle, path_motion_id: str | None, dT_B_est: np.ndarray
 
     The taught arm-base pose in the map is the bundle's ``T_map_mobile`` times the true
     mount ``T_mobile_base``: the simulator localises perfectly, so at teaching time the
-    recorded parking pose is the true one.
+    recorded parking pose is the true one. The taught TCP poses are the TRUE forward
+    kinematics of the recorded joints (what the arm really did while teaching).
     """
     from mmpa_bt.evaluation import estimate_errors, path_error_mm, true_base_offset
     from mmpa_bt.geometry import xyzrpy_from_T
 
-    truth = conn.truth(motion_id=path_motion_id) if path_motion_id else conn.truth()
+    # the taught path in the world through the arm's TRUE kinematics (the simulator's arm
+    # differs from the nominal model the controller reports, as a real arm does)
+    request: dict[str, Any] = {"true_fk_q": np.asarray(bundle.path.q).tolist()}
+    if path_motion_id:
+        request["motion_id"] = path_motion_id
+    truth = conn.truth(**request)
     T_mobile_base = np.asarray(truth["T_mobile_base"], dtype=float)
     T_map_base_taught = np.asarray(bundle.T_map_mobile) @ T_mobile_base
     T_map_base_now = np.asarray(truth["T_map_base"], dtype=float)
@@ -195,7 +201,7 @@ def truth_section(conn, bundle, path_motion_id: str | None, dT_B_est: np.ndarray
     out["arm_moving_at_end"] = bool(truth.get("arm_moving", False))
     if path_motion_id and path_motion_id in motions:
         executed = np.asarray(motions[path_motion_id]["T_map_tcp"], dtype=float)
-        taught = np.einsum("ij,njk->nik", T_map_base_taught, bundle.path.T_base_tcp)
+        taught = np.einsum("ij,njk->nik", T_map_base_taught, np.asarray(truth["true_fk_T_base_tcp"], dtype=float))
         if len(executed) == len(taught):
             out["path_error_mm"] = path_error_mm(taught, executed)
             out["_paths"] = (taught, executed)

@@ -472,3 +472,14 @@ def test_concurrent_queries_while_moving():
             th.join(timeout=5.0)
     assert not errors, errors
     assert arm.motion_status(mid).state == MotionState.SUCCEEDED
+
+
+def test_reseed_restarts_every_random_stream():
+    a, b = SimWorld(WorldConfig(seed=5), clock=ManualClock()), SimWorld(WorldConfig(seed=9), clock=ManualClock())
+    a.reseed(5)
+    b.reseed(5)
+    assert np.array_equal(a.draw_parking_error(), b.draw_parking_error())
+    assert a.camera_rng.integers(1 << 30) == b.camera_rng.integers(1 << 30)
+    assert a.arm_rng.normal() == b.arm_rng.normal()
+    b.reseed(np.random.SeedSequence(6))
+    assert not np.array_equal(a.draw_parking_error(), b.draw_parking_error())

@@ -169,6 +169,15 @@ class SimWorld:
         """Simulated seconds since the world started."""
         return (self._clock() - self._wall0) * self.config.speedup
 
+    def reseed(self, seed: "int | np.random.SeedSequence | None") -> None:
+        """Re-seed the parking, camera and arm streams (as at construction from ``seed``)."""
+        ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+        park_ss, cam_ss, arm_ss = ss.spawn(3)
+        with self.lock:
+            self.parking_rng = np.random.default_rng(park_ss)
+            self.camera_rng = np.random.default_rng(cam_ss)
+            self.arm_rng = np.random.default_rng(arm_ss)
+
     def _repeatability_noise(self, n: int | None = None) -> np.ndarray:
         std = self.config.arm.repeatability_joint_std_rad
         shape = (6,) if n is None else (n, 6)

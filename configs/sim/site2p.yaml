@@ -1,0 +1,16 @@
+# Site 2' of the paper: Site 2 with a speed bump under the base: load_world_config("site2p").
+# Only x, y and yaw of a parking are drawn (the paper's Site 2' spread); the base's z, roll
+# and pitch follow from the bump under its wheels (drivers/sim/terrain.py), plus Site 2's
+# flat-floor spread as residual. The base is taught standing on the bump too.
+version: 1
+robot_id: sim
+scene: site2
+terrain:
+  speed_bump:            # triangular prism 1000 x 350 x 50 mm, ridge across the base's x axis
+    center_xy: [0.30, 0.0]   # ridge 8 cm ahead of the front wheels (x = 0.22) at the taught pose
+    yaw_deg: 90.0
+    length_m: 1.0
+    width_m: 0.35
+    height_m: 0.05
+parking_error:
+  preset: site2p         # z_roll_pitch: terrain by default for this preset
