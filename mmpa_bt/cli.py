@@ -325,7 +325,8 @@ def bench_registration(quick: bool = typer.Option(False, "--quick", help="fewer 
 
 @bench_app.command("paper")
 def bench_paper(site: str = typer.Option("site1", "--site", help="site1, site2, site2p or all"),
-                trials: int = typer.Option(30, "--trials", min=1),
+                trials: Optional[int] = typer.Option(None, "--trials", min=1,
+                                                     help="trials per site (default 30) or per scene (default 10)"),
                 seed: int = typer.Option(0, "--seed"),
                 ablation: Optional[str] = typer.Option(None, "--ablation", help="alpha, beta or scenes"),
                 out: Path = typer.Option(Path("out/bench-paper"), "--out")) -> None:

@@ -80,7 +80,7 @@ def test_default_config_is_the_layout_and_site1(config):
     assert config.robot_id == "sim"
     K = config.camera.intrinsics()
     assert (K.width, K.height, K.fx, K.fy, K.cx, K.cy) == (640, 480, 615.0, 615.0, 319.5, 239.5)
-    assert np.allclose(config.T_mobile_base_T(), make_T(None, [0.25, 0.0, 0.55]))
+    assert np.allclose(config.T_mobile_base_T(), make_T(None, [0.10, 0.0, 0.55]))
     assert np.allclose(config.T_tcp_camera_T(), T_from_xyzrpy(DEFAULT_TRUE_T_TCP_CAMERA_XYZRPY))
     assert config.parking_error.mean == PARKING_PRESETS["site1"]["mean"]
     assert config.parking_error.std == PARKING_PRESETS["site1"]["std"]

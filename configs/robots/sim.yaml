@@ -6,7 +6,7 @@ arm_model: ur5e
 # Hand-eye: the wrist camera's optical frame in the TCP (flange) frame, [x,y,z,roll,pitch,yaw].
 T_tcp_camera_xyzrpy: [0.0, 0.07, 0.03, 0.0, 0.0, 0.0]
 # Arm-base mount on the mobile base, [x,y,z,roll,pitch,yaw]; used by scripted teaching only.
-T_mobile_base_xyzrpy: [0.25, 0.0, 0.55, 0.0, 0.0, 0.0]
+T_mobile_base_xyzrpy: [0.10, 0.0, 0.55, 0.0, 0.0, 0.0]
 # Named joint poses (radians) that tree nodes such as `move_named` refer to.
 named_poses:
   stow: [0.0, -1.9, 2.2, -1.87, -1.5708, 0.0]   # the sim arm starts here

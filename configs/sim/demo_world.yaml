@@ -13,7 +13,7 @@ robot_id: sim
 scene: workbench
 
 # TRUE arm-base mounting on the mobile base (arm base z up, x forward).
-T_mobile_base: [0.25, 0.0, 0.55, 0.0, 0.0, 0.0]
+T_mobile_base: [0.10, 0.0, 0.55, 0.0, 0.0, 0.0]
 
 # TRUE hand-eye: camera optical frame in the TCP frame (optical z along tool z). The robot
 # config (configs/robots/sim.yaml) BELIEVES [0, 0.07, 0.03, 0, 0, 0]: this one is off by

@@ -560,7 +560,7 @@ class WorldConfig(_Model):
     robot_id: str = Field("sim", min_length=1, pattern=r"^[A-Za-z0-9_\-]+$")
     scene: SceneName = "workbench"
     mesh: MeshSceneConfig | None = None
-    T_mobile_base: list[list[float]] = Field(default_factory=lambda: _pose_to_matrix([0.25, 0, 0.55, 0, 0, 0], "T_mobile_base"))
+    T_mobile_base: list[list[float]] = Field(default_factory=lambda: _pose_to_matrix([0.10, 0, 0.55, 0, 0, 0], "T_mobile_base"))
     T_tcp_camera: list[list[float]] = Field(
         default_factory=lambda: _pose_to_matrix(DEFAULT_TRUE_T_TCP_CAMERA_XYZRPY, "T_tcp_camera"))
     T_map_mobile_start: list[list[float]] = Field(default_factory=lambda: np.eye(4).tolist())
