@@ -168,8 +168,15 @@ class IPEIteration(RobotBehaviour):
         # The camera was sent where it should see what it saw at teaching: the predicted camera
         # offset is the identity. It is a guess that registration evaluates (and replaces by its
         # global stage when it does not explain the data), not a fallback.
-        result = self.ctx.register(frame, self.ctx.registration_target(), config=self.ctx.registration_config,
-                                   init_T_target_source=np.eye(4))
+        try:
+            target = self.ctx.registration_target()
+        except ValueError as exc:                    # a taught reference that cannot be prepared
+            from mmpa_bt.registration import RegistrationResult
+
+            return _Capture(valid, RegistrationResult(T_target_source=None, fitness=0.0, inlier_rmse=0.0,
+                                                      converged=False, failure=f"taught reference unusable: {exc}",
+                                                      seconds=time.perf_counter() - t0), time.perf_counter() - t0)
+        result = self.ctx.register(frame, target, config=self.ctx.registration_config, init_T_target_source=np.eye(4))
         return _Capture(valid, result, time.perf_counter() - t0)
 
     def _abandon_worker(self) -> None:

@@ -69,7 +69,7 @@ class RegistrationConfig(BaseModel):
     min_spacing_factor: float = Field(2.0, gt=0, description="finest voxel >= this x median point spacing")
     level_factors: list[float] = Field(default_factory=lambda: [4.0, 2.0, 1.0], min_length=1,
                                        description="ICP levels, coarse to fine, as multiples of voxel_m")
-    level_iterations: list[int] = Field(default_factory=lambda: [30, 20, 15], min_length=1)
+    level_iterations: list[int] = Field(default_factory=lambda: [30, 15, 10], min_length=1)
     level_max_points: list[int] = Field(default_factory=lambda: [1500, 3000, 6000], min_length=1,
                                         description="source points kept per level (seeded sample)")
     icp_distance_factor: float = Field(1.5, gt=0, description="correspondence distance / level voxel")
@@ -88,6 +88,8 @@ class RegistrationConfig(BaseModel):
     fgr_iterations: int = Field(64, gt=0)
     fgr_tuple_scale: float = Field(0.95, gt=0, le=1)
     fgr_max_tuples: int = Field(1000, gt=0)
+    fgr_retries: int = Field(2, ge=0, description="FGR runs again with derived seeds while no candidate scores "
+                                                  "init_accept_score (FGR samples tuples at random)")
     planar_eigenvalue: float = Field(0.02, ge=0, description="target geometric min eigenvalue below this -> "
                                                              "geometry unreliable: image stage first, colour at the finest level")
     fine_colored: bool = Field(False, description="colour term at the finest level even when the geometry is well "
@@ -112,6 +114,10 @@ class RegistrationConfig(BaseModel):
         description="colour check fails only when color_coverage is also below this x the geometric coverage "
                     "(a real camera's exposure changes; a wide baseline shrinks the overlap, not the agreement)")
     color_tolerance: float = Field(0.15, gt=0, description="RGB distance (colours in [0, 1]) of a colour match")
+    min_color_correlation: float = Field(
+        0.3, ge=-1, le=1,
+        description="... and only when the intensity correlation over the overlap is also below this (a change of "
+                    "exposure or white balance keeps the pattern, a floor slid onto the scene does not)")
     fitness_collapse_ratio: float = Field(0.5, ge=0, le=1,
                                           description="finest fitness below this x coarsest fitness -> failed")
     degenerate_eigenvalue: float = Field(6e-3, ge=0, description="normalised information eigenvalue below this "
@@ -145,7 +151,8 @@ class RegistrationResult:
     ``seconds`` total wall time, ``stages`` seconds per stage. ``global_method``: None (init
     accepted), ``"fgr"`` or ``"image"``. ``target_coverage``: fraction of finest target points
     with a source point within the finest distance; ``color_coverage`` those agreeing in
-    colour (None when colourless). ``eigenvalues``: the normalised information's spectrum.
+    colour (None when colourless), ``color_correlation`` the intensity correlation over the
+    overlap. ``eigenvalues``: the normalised information's spectrum.
     """
 
     T_target_source: np.ndarray | None
@@ -164,6 +171,7 @@ class RegistrationResult:
     colored: bool = False
     target_coverage: float = 0.0
     color_coverage: float | None = None
+    color_correlation: float | None = None
     voxel_m: float | None = None
     init_score: float | None = None
     candidates: dict[str, float] = field(default_factory=dict)
@@ -276,7 +284,7 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
         n_raw = len(pts)
         cloud = clean_cloud(pts, cols, cfg.max_depth_m)
         if n_raw == 0:
-            why = f" (frame has no depth reading)" if isinstance(target, RGBDFrame) else ""
+            why = " (frame has no depth reading)" if isinstance(target, RGBDFrame) else ""
             return result(None, f"target cloud is empty{why}")
         if len(cloud) == 0:
             return result(None, f"target cloud has no finite points with 0 < z <= {cfg.max_depth_m} m "
@@ -345,16 +353,15 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
 
     candidates: dict[str, tuple[np.ndarray, float]] = {}
     # 3. init ----------------------------------------------------------------------
-    t0 = time.perf_counter()
     if T_init is not None:
+        t0 = time.perf_counter()
         got = coarse_refine(T_init)
         if got is not None:
             candidates["init"] = got
             extra["init_score"] = got[1]
-    stages["init"] = time.perf_counter() - t0
+        stages["init"] = time.perf_counter() - t0
 
     # 4. global --------------------------------------------------------------------
-    t0 = time.perf_counter()
     global_notes: list[str] = []
     planar = ref.planarity < cfg.planar_eigenvalue
     image_ok = cfg.image_features and isinstance(source, RGBDFrame) and ref.image is not None
@@ -362,15 +369,18 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
         global_notes.append("image: unavailable (needs RGB-D frames on both sides)")
     # a flat target: geometry cannot judge an init (any in-plane slide fits), the image decides
     if "init" not in candidates or candidates["init"][1] < cfg.init_accept_score or (planar and image_ok):
+        t0 = time.perf_counter()
         order = ["image", "fgr"] if planar else ["fgr", "image"]
+        order += [f"fgr#{i}" for i in range(1, cfg.fgr_retries + 1)] if not planar else []
         for method in order:
             if method == "image" and not image_ok:
                 continue
-            if method == order[1] and (("image" in candidates) if planar else
-                                       max((c[1] for c in candidates.values()), default=0.0) >= cfg.init_accept_score):
+            if method != order[0] and (("image" in candidates) if planar else
+                                        max((c[1] for c in candidates.values()), default=0.0) >= cfg.init_accept_score):
                 break
-            if method == "fgr":
-                T_g, note = _fgr_stage(src_cloud.points, ref, cfg)
+            if method.startswith("fgr"):
+                retry = int(method.split("#")[1]) if "#" in method else 0
+                T_g, note = _fgr_stage(src_cloud.points, ref, cfg, seed=cfg.seed + 1000 * retry)
             else:
                 T_g, note = _image_stage(source, ref, cfg)
             global_notes.append(f"{method}: {note}")
@@ -380,13 +390,14 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
             got = coarse_refine(T_g, refine=not (planar and method == "image"))
             if got is not None:
                 candidates[method] = got
-    stages["global"] = time.perf_counter() - t0
+        stages["global"] = time.perf_counter() - t0
     extra["candidates"] = {k: float(v[1]) for k, v in candidates.items()}
     if not candidates:
         why = "; ".join(global_notes) if global_notes else "no candidate"
         return result(None, f"no coarse alignment: {why}" + ("" if T_init is not None else " (no init given)"))
     method = "image" if (planar and "image" in candidates) else max(candidates, key=lambda k: candidates[k][1])
-    T, best_score = candidates[method]
+    T, _ = candidates[method]
+    method = method.split("#")[0]
     extra["used_global"] = method != "init"
     extra["global_method"] = None if method == "init" else method
 
@@ -425,13 +436,14 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
     fine_d = dist(fine_t)
     fitness, rmse, _ = evaluate(fine_s, fine_t, T, fine_d)
     # coverage on the second level: the capped source is denser than its correspondence distance there
-    coverage, color_coverage = _target_coverage(fine_s, ref.levels[score_i], dist(ref.levels[score_i]), T, colored,
-                                                cfg.color_tolerance)
+    coverage, color_coverage, color_corr = _target_coverage(fine_s, ref.levels[score_i], dist(ref.levels[score_i]),
+                                                            T, colored, cfg.color_tolerance)
     cons = analyse_constraints((src_levels[score_i], ref.levels[score_i], dist(ref.levels[score_i])),
                                (fine_s, fine_t, fine_d) if colored else None, T, cfg.color_information_weight,
                                cfg.degenerate_eigenvalue)
     stages["verdict"] = time.perf_counter() - t0
     kw = dict(information=information, target_coverage=coverage, color_coverage=color_coverage,
+              color_correlation=color_corr if colored else None,
               eigenvalues=cons.eigenvalues)
     overlap = max(fitness, coverage)
     if overlap < cfg.min_fitness:
@@ -439,15 +451,25 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
                          f"{cfg.min_fitness:.3f} (inlier rmse {rmse * 1000:.1f} mm within {fine_d * 1000:.1f} mm)",
                       fitness, rmse, **kw)
     if (color_coverage is not None and color_coverage < cfg.min_color_coverage
-            and color_coverage < cfg.min_color_agreement * coverage):
+            and color_coverage < cfg.min_color_agreement * coverage and color_corr < cfg.min_color_correlation):
         return result(T, f"colours disagree: only {color_coverage:.3f} of the target matches in colour "
                          f"(< min_color_coverage {cfg.min_color_coverage:.3f}; geometric coverage {coverage:.3f}, "
-                         f"agreement {color_coverage / max(coverage, 1e-9):.2f} < {cfg.min_color_agreement:.2f})",
+                         f"agreement {color_coverage / max(coverage, 1e-9):.2f} < {cfg.min_color_agreement:.2f}, "
+                         f"intensity correlation {color_corr:.2f} < {cfg.min_color_correlation:.2f})",
                       fitness, rmse, **kw)
     if coarse_fitness > 0 and fitness < cfg.fitness_collapse_ratio * coarse_fitness:
         return result(T, f"fitness collapsed between scales: {coarse_fitness:.3f} at "
                          f"{ref.levels[0].voxel_m * 1000:.1f} mm -> {fitness:.3f} at {fine_t.voxel_m * 1000:.1f} mm",
                       fitness, rmse, **kw)
+    if planar and method != "image" and not cons.degenerate:
+        # colour alone constrains the in-plane pose, but coloured ICP from a geometric or guessed
+        # start cannot be verified there (paper, scene A.3): without the image stage, not trusted
+        geo = analyse_constraints((src_levels[score_i], ref.levels[score_i], dist(ref.levels[score_i])), None, T,
+                                  0.0, cfg.degenerate_eigenvalue)
+        why = "image stage unavailable" if not image_ok else "image stage found no estimate"
+        return result(T, "degenerate: flat target and " + why + "; the geometry does not constrain "
+                         + "; ".join(geo.weak_directions), fitness, rmse, degenerate=True,
+                      weak_directions=geo.weak_directions, **kw)
     if cons.degenerate:
         return result(T, "degenerate: the view does not constrain " + "; ".join(cons.weak_directions)
                          + f" (normalised information eigenvalues < {cfg.degenerate_eigenvalue:g})",
@@ -469,7 +491,7 @@ def geometric_planarity(lv: "Level") -> float:
     return float(np.linalg.eigvalsh(J.T @ J / len(J))[0])
 
 
-def _fgr_stage(src_points: np.ndarray, ref: "PreparedReference", cfg: RegistrationConfig
+def _fgr_stage(src_points: np.ndarray, ref: "PreparedReference", cfg: RegistrationConfig, seed: int
                ) -> tuple[np.ndarray | None, str]:
     """FPFH of the source at the global voxel, FGR against the prepared target features."""
     import open3d as o3d
@@ -490,7 +512,7 @@ def _fgr_stage(src_points: np.ndarray, ref: "PreparedReference", cfg: Registrati
     option = reg.FastGlobalRegistrationOption(
         use_absolute_scale=True, decrease_mu=True, maximum_correspondence_distance=cfg.fgr_distance_factor * g_voxel,
         iteration_number=cfg.fgr_iterations, tuple_scale=cfg.fgr_tuple_scale, maximum_tuple_count=cfg.fgr_max_tuples)
-    o3d.utility.random.seed(int(cfg.seed))
+    o3d.utility.random.seed(int(seed))
     try:
         res = reg.registration_fgr_based_on_feature_matching(src_pc, tgt_pc, src_f, tgt_f, option)
     except RuntimeError as exc:
@@ -513,19 +535,26 @@ def _image_stage(source: RGBDFrame, ref: "PreparedReference", cfg: RegistrationC
 
 
 def _target_coverage(src: "Level", tgt: "Level", distance_m: float, T_target_source: np.ndarray, colored: bool,
-                     color_tolerance: float) -> tuple[float, float | None]:
+                     color_tolerance: float) -> tuple[float, float | None, float]:
     """Fraction of target points with a transformed source point within ``distance_m``,
-    and (coloured) the fraction whose nearest such point also matches in colour."""
+    and (coloured) the fraction whose nearest such point also matches in colour, and the
+    correlation of target and source intensities over those pairs (0 when undefined)."""
     from scipy.spatial import cKDTree
 
     src_pts = src.points @ T_target_source[:3, :3].T + T_target_source[:3, 3]
     if len(src_pts) == 0 or len(tgt.points) == 0:
-        return 0.0, (0.0 if colored else None)
+        return 0.0, (0.0 if colored else None), 0.0
     # the source is capped: judge coverage on target points at the source's sampling density
     dist, idx = cKDTree(src_pts).query(tgt.points, k=1, distance_upper_bound=distance_m)
     near = np.isfinite(dist)
     coverage = float(near.mean())
     if not colored:
-        return coverage, None
+        return coverage, None, 0.0
     dc = np.linalg.norm(tgt.colors[near] - src.colors[idx[near]], axis=1)
-    return coverage, float(np.count_nonzero(dc < color_tolerance) / len(tgt.points))
+    corr = 0.0
+    if np.count_nonzero(near) > 10:
+        a, b = tgt.intensity[near], src.intensity[idx[near]]
+        if a.std() > 1e-6 and b.std() > 1e-6:
+            corr = float(np.corrcoef(a, b)[0, 1])
+    result_extra = float(np.count_nonzero(dc < color_tolerance) / len(tgt.points))
+    return coverage, result_extra, corr

@@ -246,6 +246,10 @@ def run_task(task_path: Path, cfg, *, out_dir: Path | None, sim_options=None,
                            on_event=printer.event)
         root = build_tree(spec, ctx)
         printer.beta = _ipe_beta(spec)
+        if any(node.type == "ipe" for node in spec.nodes()):
+            t_prep = time.monotonic()
+            ctx.registration_target()   # prepare the taught reference once (cached in the bundle)
+            printer.line(f"taught reference prepared for registration in {time.monotonic() - t_prep:.2f} s")
         printer.line(f"running task {spec.task!r} on robot {cfg.robot_id!r} ({'simulated' if conn.is_sim else 'real'})")
 
         def stop_arm() -> None:

@@ -164,7 +164,8 @@ def _write_task(task: str, out_dir: Path, cfg: RobotConfig, T_map_mobile: np.nda
     out_dir.mkdir(parents=True, exist_ok=True)
     bundle = Bundle(task=task, robot_id=cfg.robot_id, arm_model=cfg.arm_model, created=now_iso(),
                     T_map_mobile=T_map_mobile, sampling_q=sampling_q, T_base_tcp_sampling=T_base_tcp_sampling,
-                    T_tcp_camera=cfg.T_tcp_camera, intrinsics=frame.intrinsics, reference=reference, path=path)
+                    T_tcp_camera=cfg.T_tcp_camera, intrinsics=frame.intrinsics, reference=reference, path=path,
+                    reference_frame=frame)
     bundle_dir = save_bundle(bundle, out_dir / f"{task}.bundle")
     task_file = out_dir / f"{task}.yaml"
     text = TASK_TEMPLATE.format(task=task, created=bundle.created, demo=demo, file=task_file.name,

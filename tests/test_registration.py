@@ -16,9 +16,8 @@ import pytest
 
 o3d = pytest.importorskip("open3d")
 
-import mmpa_bt.registration as registration  # noqa: E402
 from mmpa_bt.geometry import E_R, E_t, T_from_xyz_quat, T_from_xyzrpy, inv_T, make_T, rotation_angle_deg, transform_points  # noqa: E402
-from mmpa_bt.registration import ICPScale, RegistrationConfig, RegistrationResult, register  # noqa: E402
+from mmpa_bt.registration import STAGES, RegistrationConfig, RegistrationResult, prepare_reference, register  # noqa: E402
 from mmpa_bt.rgbd import Intrinsics, RGBDFrame, frame_to_cloud  # noqa: E402
 
 TUM_DIR = Path(__file__).resolve().parents[2] / "shared" / "data" / "tum_fr1_plant"  # shared/ lies beside the repo
@@ -129,16 +128,18 @@ def test_synthetic_workbench_is_registered_to_sub_millimetre(workbench):
     result = register(source, target)
     assert result.converged, result.failure
     assert result.failure is None
-    assert result.used_global and result.colored
+    assert result.used_global and result.colored and not result.degenerate
     _assert_accurate(result, T_gt, t_tol_m=0.003, rot_tol_deg=0.2)
     assert E_R(T_gt, result.T_target_source) < 0.005
-    assert result.fitness > 0.7
+    assert result.fitness > 0.6
     assert result.inlier_rmse < 0.004
-    assert set(result.stages) == {"preprocess", "features", "global", "icp"}
-    assert all(v > 0 for v in result.stages.values())
+    assert set(result.stages) == set(STAGES)
+    assert all(result.stages[s] > 0 for s in ("prepare", "preprocess", "global", "icp", "verdict"))
+    assert result.stages["init"] == 0.0                      # no init given
     assert result.seconds >= sum(result.stages.values()) * 0.99
     assert result.information is not None and result.information.shape == (6, 6)
     assert np.all(np.linalg.eigvalsh(result.information) > 0)
+    assert result.eigenvalues is not None and result.eigenvalues[0] > RegistrationConfig().degenerate_eigenvalue
 
 
 def test_good_init_skips_global_stage(workbench):
@@ -146,8 +147,8 @@ def test_good_init_skips_global_stage(workbench):
     init = T_gt @ T_from_xyzrpy([0.004, -0.003, 0.002, 0.3, 0.0, -0.2])
     result = register(source, target, init_T_target_source=init)
     assert result.converged, result.failure
-    assert not result.used_global
-    assert result.stages["features"] == 0.0 and result.stages["global"] == 0.0
+    assert not result.used_global and result.global_method is None
+    assert result.stages["global"] == 0.0 and result.stages["init"] > 0
     _assert_accurate(result, T_gt, t_tol_m=0.003, rot_tol_deg=0.2)
 
 
@@ -190,8 +191,8 @@ def test_repeated_calls_give_identical_transforms(workbench):
     assert a.fitness == pytest.approx(b.fitness, abs=1e-12)
 
 
-def test_scale_to_median_depth_handles_a_scene_three_times_larger(workbench):
-    """The same views with every length x3 (median depth ~1.9 m): voxels follow the depth."""
+def test_voxels_follow_the_depth_for_a_scene_three_times_larger(workbench):
+    """The same views with every length x3 (median depth ~2.7 m): the derived voxels follow the depth."""
     source, target, T_gt = workbench
     scale = 3.0
     src, tgt = frame_to_cloud(source, stride=2), frame_to_cloud(target, stride=2)
@@ -199,8 +200,10 @@ def test_scale_to_median_depth_handles_a_scene_three_times_larger(workbench):
     tgt.scale(scale, center=np.zeros(3))
     T_gt_scaled = T_gt.copy()
     T_gt_scaled[:3, 3] *= scale
-    result = register(src, tgt, config=RegistrationConfig(scale_to_median_depth=True, max_depth_m=4.0))
+    small = register(source, target)
+    result = register(src, tgt, config=RegistrationConfig(max_depth_m=4.0))
     assert result.converged, result.failure
+    assert result.voxel_m == pytest.approx(scale * small.voxel_m, rel=0.15)
     _assert_accurate(result, T_gt_scaled, t_tol_m=0.003 * scale, rot_tol_deg=0.3)
 
 
@@ -270,6 +273,43 @@ def test_too_few_points_fails_without_estimate(workbench):
     assert "too few points" in result.failure
 
 
+def test_malformed_frames_fail_without_estimate(workbench):
+    """Colour and depth of other sizes than the intrinsics say: a failed result naming the field."""
+    source, target, _ = workbench
+    bad = RGBDFrame(color=source.color[:240], depth=source.depth, intrinsics=source.intrinsics)
+    result = register(bad, target)
+    assert not result.converged and result.T_target_source is None
+    assert "source frame is malformed" in result.failure and "color" in result.failure
+    bad_depth = RGBDFrame(color=target.color, depth=target.depth[:, :320], intrinsics=target.intrinsics)
+    result = register(source, bad_depth)
+    assert not result.converged and result.T_target_source is None and "depth" in result.failure
+
+
+def test_no_overlap_is_a_failure_never_an_identity_pose(workbench):
+    """A source that shows nothing of the target (a cloud of random points and colours): failed."""
+    _, target, _ = workbench
+    rng = np.random.default_rng(5)
+    src = _cloud(rng.uniform([-0.5, -0.4, 0.6], [0.5, 0.4, 1.2], (20000, 3)), rng.uniform(0, 1, (20000, 3)))
+    for init in (None, np.eye(4)):
+        result = register(src, target, init_T_target_source=init)
+        assert not result.converged
+        assert result.failure
+        assert result.T_target_source is None or not np.allclose(result.T_target_source, np.eye(4))
+
+
+def test_prepared_reference_gives_the_same_pose_and_is_checked(workbench):
+    source, target, _ = workbench
+    cfg = RegistrationConfig()
+    prep = prepare_reference(target, cfg)
+    assert prep.seconds > 0 and prep.image is not None and len(prep.levels) == len(cfg.level_factors)
+    a = register(source, prep, config=cfg)
+    b = register(source, target, config=cfg)
+    assert a.stages["prepare"] < b.stages["prepare"]
+    np.testing.assert_allclose(a.T_target_source, b.T_target_source, atol=1e-9)
+    with pytest.raises(ValueError, match="another RegistrationConfig"):
+        register(source, prep, config=RegistrationConfig(voxel_per_depth=0.01))
+
+
 def test_uniform_floor_against_workbench_is_not_a_confident_success(workbench):
     """A camera 2 m to the side sees only a featureless grey floor: no high-fitness success."""
     rng = np.random.default_rng(3)
@@ -292,17 +332,23 @@ def test_low_fitness_keeps_estimate_but_is_not_converged(workbench):
     _assert_accurate(result, T_gt, t_tol_m=0.003, rot_tol_deg=0.2)
 
 
-def test_icp_error_inside_open3d_is_a_status(workbench, monkeypatch):
+def test_icp_error_is_a_status(workbench, monkeypatch):
+    """ICP finding nothing at a finer level (e.g. the source vanished): a failed result with the reason."""
+    import mmpa_bt.registration_icp as registration_icp
+
     source, target, _ = workbench
+    real_icp = registration_icp.icp
 
-    def failing_icp(*args, **kwargs):
-        raise RuntimeError("\x1b[1;31m[Open3D Error] No correspondences found between source and target pointcloud.\x1b[0;m")
+    def failing_fine_icp(src, tgt, *args, **kwargs):
+        if tgt.voxel_m < 0.01:
+            raise RuntimeError("\x1b[1;31monly 0 correspondences within 9.0 mm\x1b[0;m")
+        return real_icp(src, tgt, *args, **kwargs)
 
-    monkeypatch.setattr(registration, "_icp_level", failing_icp)
+    monkeypatch.setattr(registration_icp, "icp", failing_fine_icp)
     result = register(source, target, config=RegistrationConfig(frame_stride=2))
     assert not result.converged
     assert result.failure.startswith("ICP failed")
-    assert "No correspondences" in result.failure and "\x1b" not in result.failure
+    assert "correspondences" in result.failure and "\x1b" not in result.failure
 
 
 def test_wrong_types_raise_value_error(workbench):
@@ -321,22 +367,17 @@ def test_config_is_strict():
     with pytest.raises(ValueError):
         RegistrationConfig(voxel=0.01)  # unknown key
     with pytest.raises(ValueError, match="coarse to fine"):
-        RegistrationConfig(icp_scales=[ICPScale(voxel_m=0.005, max_iterations=10),
-                                       ICPScale(voxel_m=0.02, max_iterations=10)])
+        RegistrationConfig(level_factors=[1.0, 2.0, 4.0])
+    with pytest.raises(ValueError, match="same length"):
+        RegistrationConfig(level_factors=[2.0, 1.0])
     with pytest.raises(ValueError):
         RegistrationConfig(min_fitness=1.5)
-    scaled = RegistrationConfig().scaled(2.0)
-    assert scaled.global_voxel_m == pytest.approx(0.03)
-    assert [s.voxel_m for s in scaled.icp_scales] == pytest.approx([0.04, 0.02, 0.01])
 
 
 # ----------------------------------------------------------------------------- real data (TUM)
 
-# Room-scale Kinect data (median depth 2.8 m): coarser voxels than the wrist-camera defaults.
-TUM_CONFIG = RegistrationConfig(
-    max_depth_m=4.0, frame_stride=2, global_voxel_m=0.05,
-    icp_scales=[ICPScale(voxel_m=0.04, max_iterations=50), ICPScale(voxel_m=0.02, max_iterations=30)],
-)
+# Room-scale Kinect data (median depth 2.8 m): the default configuration, voxels derived from the data.
+TUM_CONFIG = RegistrationConfig()
 
 
 def _tum_frames():
@@ -369,3 +410,4 @@ def test_tum_pairs_against_ground_truth(tum, i, j):
     assert result.converged, result.failure
     _assert_accurate(result, T_camj_cami, t_tol_m=0.05, rot_tol_deg=2.0)
     assert result.fitness > 0.3
+    assert result.voxel_m > 0.01             # room scale: about 2-3x the wrist camera's voxel

@@ -2,7 +2,7 @@ format_version: 1
 task: open_valve
 robot_id: sim
 arm_model: ur5e
-created: '2026-12-14T23:46:02+00:00'
+created: '2026-12-14T23:54:45+00:00'
 T_map_mobile:
 - - 1.0
   - 0.0
@@ -74,3 +74,5 @@ files:
     sha256: 9cd1193ab9b60e45239baf6e46d67da0b6f4b3f7133ecdfb5ee949fe45f22435
   path.csv:
     sha256: f1df55be8850ec88cea789a1d6fd53fa322af9094e1826fdd7392ca45b0bcf8c
+  reference_rgbd.npz:
+    sha256: fe35ba72772b5daf2d048e539baf98f846f8619a1b65d70407504ece8346aec5
