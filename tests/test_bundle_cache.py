@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import os
 from pathlib import Path
 
 import numpy as np
@@ -119,16 +118,13 @@ def test_another_config_gets_its_own_entry_and_stale_ones_go(bundle_dir: Path) -
     assert prep_b.voxel_m > prepared_reference_for(bundle, a).voxel_m
 
 
-def test_read_only_bundle_works_without_cache(bundle_dir: Path) -> None:
-    if os.geteuid() == 0:
-        pytest.skip("root ignores directory permissions")
-    os.chmod(bundle_dir, 0o555)
-    try:
-        prep = prepared_reference_for(load_bundle(bundle_dir))
-        assert len(prep.fine) > 0
-        assert not (bundle_dir / CACHE_DIR).exists()
-    finally:
-        os.chmod(bundle_dir, 0o755)
+def test_unwritable_bundle_works_without_cache(bundle_dir: Path) -> None:
+    # a plain file where the cache directory would go: the cache cannot be written
+    # (as on a read-only bundle; root ignores permission bits, a file in the way it cannot)
+    (bundle_dir / CACHE_DIR).write_text("not a directory")
+    prep = prepared_reference_for(load_bundle(bundle_dir))
+    assert len(prep.fine) > 0
+    assert (bundle_dir / CACHE_DIR).read_text() == "not a directory"
 
 
 def test_in_memory_bundle_is_prepared_without_cache() -> None:
