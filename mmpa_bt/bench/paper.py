@@ -428,8 +428,14 @@ def run_cli(site: str, trials: int | None, seed: int, ablation: str | None, out:
         def set_total(n: int) -> None:
             progress.update(task, total=n)
 
+        done = {"n": 0}
+
         def advance(msg: str) -> None:
             progress.update(task, advance=1, last=msg)
+            done["n"] += 1
+            if not console.is_terminal:   # a log, not a terminal: one line per step instead of a bar
+                total = progress.tasks[0].total
+                console.print(f"[{done['n']}/{int(total) if total else '?'}] {msg}")
 
         try:
             results = run_paper(sites, trials, seed, ablation, out, advance=advance, set_total=set_total, paper=paper)
