@@ -185,7 +185,7 @@ class SiteBench:
         self._stack = stack
         try:
             if self.workdir is None:
-                self.workdir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix=f"mmpa-bench-{self.site}-")))
+                self.workdir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix=f"mmpa-bench-{self.site.replace('/', '-')}-")))
             self.workdir.mkdir(parents=True, exist_ok=True)
             sim = SimOptions(seed=self.seed, world=self.world_path, extra=self.world_overrides)
             self.conn = stack.enter_context(connect_robot(self.cfg, sim))
