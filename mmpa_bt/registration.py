@@ -120,8 +120,14 @@ class RegistrationConfig(BaseModel):
                     "exposure or white balance keeps the pattern, a floor slid onto the scene does not)")
     fitness_collapse_ratio: float = Field(0.5, ge=0, le=1,
                                           description="finest fitness below this x coarsest fitness -> failed")
-    degenerate_eigenvalue: float = Field(6e-3, ge=0, description="normalised information eigenvalue below this "
+    # measured weakest normalised eigenvalues: planes of one colour (with or without a small
+    # dot) 0.0003-0.0013, printed planes (simulated A.3 with its sensor noise) 0.0037-0.005 and
+    # more, structured scenes far higher: 2e-3 keeps a factor of about 2 to each side
+    degenerate_eigenvalue: float = Field(2e-3, ge=0, description="normalised information eigenvalue below this "
                                                                   "-> that direction is weak (degenerate)")
+    flat_refine_eigenvalue: float = Field(6e-3, ge=0, description="a flat target registered from its image: "
+                                          "directions whose normalised information is below this keep the image "
+                                          "estimate during the final ICP (colour alone would let them slide)")
     color_information_weight: float = Field(4.0, ge=0, description="weight of the colour part of the "
                                                                     "normalised information (degeneracy test)")
     seed: int = 0
@@ -414,7 +420,7 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
         try:
             out = icp(src_levels[i], ref.levels[i], T, dist(ref.levels[i]), cfg.level_iterations[i], use_color,
                       cfg.lambda_geometric, cfg.icp_tolerance if last else cfg.coarse_tolerance,
-                      weak_eigenvalue=cfg.degenerate_eigenvalue if flat_from_image else None)
+                      weak_eigenvalue=cfg.flat_refine_eigenvalue if flat_from_image else None)
         except RuntimeError as exc:
             stages["icp"] = time.perf_counter() - t0
             return result(T, f"ICP failed at voxel {ref.levels[i].voxel_m * 1000:.1f} mm: {_open3d_message(exc)}")
