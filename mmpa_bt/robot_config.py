@@ -88,6 +88,32 @@ class RobotConfig(_Strict):
         return (base / relative).resolve()
 
 
+def validate_section(section: str, raw: Any, model: type[BaseModel], error: type[Exception],
+                     source: Path | str | None, missing_hint: str) -> BaseModel:
+    """Validate a driver's raw robot-config section with its own pydantic model.
+
+    Errors (``error``, one line per problem) read ``<file>: <section>.<field>: message``.
+    """
+    where = str(source) if source is not None else "<robot config>"
+    if raw is None:
+        raise error(f"{where}: {section}: section missing ({missing_hint})")
+    if not isinstance(raw, dict):
+        raise error(f"{where}: {section}: expected a mapping, got {type(raw).__name__}")
+    try:
+        return model.model_validate(raw)
+    except ValidationError as exc:
+        raise error(located_errors(exc, where, section)) from None
+
+
+def located_errors(exc: ValidationError, where: str, section: str) -> str:
+    """``<file>: <section>.<field>: message`` per pydantic error."""
+    lines = []
+    for e in exc.errors():
+        loc = ".".join(str(x) for x in (section, *e["loc"]))
+        lines.append(f"{where}: {loc}: {e['msg'].removeprefix('Value error, ')}")
+    return "\n".join(lines)
+
+
 def load_robot_config(path: str | os.PathLike[str] | None = None) -> RobotConfig:
     """Load a robot config; ``None`` gives the embedded simulated robot."""
     p = Path(path) if path is not None else DEFAULT_ROBOT

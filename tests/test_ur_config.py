@@ -68,13 +68,13 @@ def test_errors_name_the_file_and_the_field(example):
     with pytest.raises(URConfigError, match=r"ur.host: "):
         ur_config_from_robot_config(example.model_copy(update={"ur": {k: v for k, v in example.ur.items()
                                                                       if k != "host"}}))
-    with pytest.raises(URConfigError, match=r"ur5e_d435_nav2.yaml: ur: missing section"):
+    with pytest.raises(URConfigError, match=r"ur5e_d435_nav2.yaml: ur: section missing"):
         ur_config_from_robot_config(example.model_copy(update={"ur": None}))
     assert issubclass(URConfigError, ValueError)   # `mmpa driver` reports ValueErrors as exit status 2
 
 
 def test_sim_robot_has_no_ur_section():
-    with pytest.raises(URConfigError, match="ur: missing section"):
+    with pytest.raises(URConfigError, match="ur: section missing"):
         ur_config_from_robot_config(load_robot_config())
 
 

@@ -37,9 +37,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from drivers.realsense.config import located_errors
 
 
 class Nav2ConfigError(ValueError):
@@ -160,16 +159,11 @@ class Nav2Config(_Strict):
     @classmethod
     def from_section(cls, section: dict[str, Any] | None, source: Path | str | None = None) -> Nav2Config:
         """Validate the raw ``nav2`` dict; errors name ``<file>: nav2.<field>: <message>``."""
+        from mmpa_bt.robot_config import validate_section
+
         where = str(source) if source is not None else "<robot config>"
-        if section is None:
-            raise Nav2ConfigError(f"{where}: nav2: section missing (the Nav2 driver needs it; "
-                                  f"'nav2: {{}}' takes every default)")
-        if not isinstance(section, dict):
-            raise Nav2ConfigError(f"{where}: nav2: expected a mapping, got {type(section).__name__}")
-        try:
-            cfg = cls.model_validate(section)
-        except ValidationError as exc:
-            raise Nav2ConfigError(located_errors(exc, where, "nav2")) from None
+        cfg = validate_section("nav2", section, cls, Nav2ConfigError, source,
+                               "the Nav2 driver needs it; 'nav2: {}' takes every default")
         try:
             cfg.all_keys()
         except Nav2ConfigError as exc:

@@ -24,7 +24,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class RealSenseConfigError(ValueError):
@@ -130,24 +130,9 @@ class RealSenseConfig(_Strict):
                      name: str = "realsense") -> RealSenseConfig:
         """Validate the raw ``realsense`` dict of a robot config; errors name
         ``<file>: realsense.<field>: <message>`` (one line per error)."""
-        where = str(source) if source is not None else "<robot config>"
-        if section is None:
-            raise RealSenseConfigError(f"{where}: {name}: section missing (the RealSense driver needs it; "
-                                       f"'{name}: {{}}' takes every default)")
-        if not isinstance(section, dict):
-            raise RealSenseConfigError(f"{where}: {name}: expected a mapping, got {type(section).__name__}")
-        try:
-            return cls.model_validate(section)
-        except ValidationError as exc:
-            raise RealSenseConfigError(located_errors(exc, where, name)) from None
+        from mmpa_bt.robot_config import validate_section
+
+        return validate_section(name, section, cls, RealSenseConfigError, source,
+                                f"the RealSense driver needs it; '{name}: {{}}' takes every default")
 
 
-def located_errors(exc: ValidationError, where: str, section: str) -> str:
-    """``<file>: <section>.<field>: message`` per pydantic error."""
-    lines = []
-    for e in exc.errors():
-        loc = ".".join(str(x) for x in (section, *e["loc"]))
-        msg = e["msg"]
-        msg = msg.removeprefix("Value error, ")
-        lines.append(f"{where}: {loc}: {msg}")
-    return "\n".join(lines)

@@ -15,7 +15,6 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
-    ValidationError,
     field_validator,
     model_validator,
 )
@@ -122,19 +121,8 @@ class URConfig(_Strict):
 def ur_config_from_robot_config(cfg: Any) -> URConfig:
     """Validate ``cfg.ur`` (a RobotConfig's raw dict). Raises :class:`URConfigError` naming
     ``<robot config file>: ur.<field>: message`` for every problem."""
-    source = getattr(cfg, "source", None)
-    where = str(source) if source is not None else "<robot config>"
-    raw = getattr(cfg, "ur", None)
-    if raw is None:
-        raise URConfigError(f"{where}: ur: missing section (a real UR arm needs host, workspace and speed caps)")
-    if not isinstance(raw, dict):
-        raise URConfigError(f"{where}: ur: expected a mapping")
-    try:
-        return URConfig.model_validate(raw)
-    except ValidationError as exc:
-        lines = []
-        for e in exc.errors():
-            loc = ".".join(str(x) for x in e["loc"])
-            lines.append(f"{where}: ur{'.' + loc if loc else ''}: {e['msg']}")
-        raise URConfigError("\n".join(lines)) from None
+    from mmpa_bt.robot_config import validate_section
+
+    return validate_section("ur", getattr(cfg, "ur", None), URConfig, URConfigError, getattr(cfg, "source", None),
+                            "a real UR arm needs host, workspace and speed caps")
 
