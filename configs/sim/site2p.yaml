@@ -14,3 +14,14 @@ terrain:
     height_m: 0.05
 parking_error:
   preset: site2p         # z_roll_pitch: terrain by default for this preset
+# The operator places the camera higher than at Site 2 (0.9 m from the bench,
+# 46 deg down): parked on the bump the base turns by up to ~30 deg, and a wider view keeps
+# enough of the taught scene in the first capture.
+demo:
+  sampling_camera:
+    position: [0.48, 0.0, 1.15]
+    look_at: [1.10, 0.0, 0.50]
+  valve:                 # Site 2's drain valve of the waste container (as the default)
+    center: [0.80, -0.12, 0.66]
+    axis: [-1.0, 0.0, 0.0]
+    radius: 0.04
