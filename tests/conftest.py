@@ -10,6 +10,25 @@ REPO = Path(__file__).resolve().parents[1]
 EXAMPLE_TASK = REPO / "tasks" / "open_valve.yaml"
 
 
+@pytest.fixture
+def configs():
+    """Loopback zenoh configs on a free port: (server listens, client connects)."""
+    from drivers.bus import loopback_pair
+
+    return loopback_pair()
+
+
+@pytest.fixture
+def sessions(configs):
+    """Two connected zenoh sessions (server, client), closed after the test."""
+    from drivers.bus import open_session, wait_connected
+
+    server_cfg, client_cfg = configs
+    with open_session(server_cfg) as server, open_session(client_cfg) as client:
+        assert wait_connected(client, 10.0)
+        yield server, client
+
+
 @pytest.fixture(scope="session")
 def taught_task(tmp_path_factory) -> Path:
     """Teach the scripted valve demonstration over loopback zenoh; returns the task file."""

@@ -13,7 +13,7 @@ import pytest
 
 from tests.fakes.clock import wait_until
 from drivers import bus, protocol
-from drivers.bus import BusConfig, RunnerPresence, loopback_pair, open_session, wait_connected
+from drivers.bus import RunnerPresence, open_session
 from drivers.clients import (ArmClient, BaseClient, CameraClient, DriverError, MotionState,
                              connect_clients)
 from drivers.serve import serve_drivers
@@ -23,19 +23,6 @@ from tests.fakes.bus_fakes import FakeArm, FakeBase, FakeCamera, ManualClock
 ROBOT = "r1"
 
 
-
-
-@pytest.fixture
-def configs() -> tuple[BusConfig, BusConfig]:
-    return loopback_pair()
-
-
-@pytest.fixture
-def sessions(configs):
-    server_cfg, client_cfg = configs
-    with open_session(server_cfg) as server, open_session(client_cfg) as client:
-        assert wait_connected(client, 10.0)
-        yield server, client
 
 
 class Rig:

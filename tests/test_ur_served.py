@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from drivers import bus, protocol
-from drivers.bus import RunnerPresence, loopback_pair, open_session, wait_connected
+from drivers.bus import RunnerPresence
 from drivers.clients import DriverError, MotionState, TeachableArmClient, ZenohArmClient
 from drivers.serve import serve_drivers
 from drivers.ur.driver import URArm
@@ -24,19 +24,6 @@ from tests.fakes.fake_rtde import FakeRTDE, FakeURController
 from tests.test_ur_driver import CFG, FAST, Q_HOME, SLOW
 
 ROBOT = "ur1"
-
-
-@pytest.fixture
-def configs():
-    return loopback_pair()
-
-
-@pytest.fixture
-def sessions(configs):
-    server_cfg, client_cfg = configs
-    with open_session(server_cfg) as server, open_session(client_cfg) as client:
-        assert wait_connected(client, 10.0)
-        yield server, client
 
 
 class ServedRig:

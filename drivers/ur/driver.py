@@ -543,6 +543,17 @@ class URArm:
             self._send_stop(m.kind)
         self._finish(m, MotionState.FAILED, FAULT, message)
 
+    def _motion_must_end(self, m: _Motion) -> bool:
+        """(lock held) True when ``m`` ends now: stopped or finished elsewhere, or a fault
+        (stop, mode, connection, frozen data) that this call turns into an abort."""
+        if m.stop_event.is_set() or m.state != MotionState.RUNNING:
+            return True
+        fault = self._motion_fault()
+        if fault is not None:
+            self._abort(m, fault)
+            return True
+        return False
+
     def _stream_joints(self, m: _Motion, ts: np.ndarray, qs: np.ndarray) -> None:
         cfg = self.config
         t0 = self._clock()
@@ -551,11 +562,8 @@ class URArm:
                 if m.stop_event.wait(max(0.0, t0 + float(ts[i]) - self._clock())):
                     return
                 with self._lock:
-                    if m.stop_event.is_set() or m.state != MotionState.RUNNING:
+                    if self._motion_must_end(m):
                         return
-                    fault = self._motion_fault()
-                    if fault is not None:
-                        return self._abort(m, fault)
                     ok = self._c("servoJ", [float(v) for v in qs[i]], 0.0, 0.0, self._period,
                                  cfg.servo_lookahead_s, cfg.servo_gain)
                     if ok is not True:
@@ -566,11 +574,8 @@ class URArm:
             deadline = self._clock() + cfg.settle_timeout_s
             while True:
                 with self._lock:
-                    if m.stop_event.is_set() or m.state != MotionState.RUNNING:
+                    if self._motion_must_end(m):
                         return
-                    fault = self._motion_fault()
-                    if fault is not None:
-                        return self._abort(m, fault)
                     err = float(np.max(np.abs(self._read_vector("getActualQ") - q_goal)))
                     if err <= cfg.goal_tolerance_rad:
                         ok = self._c("servoStop", cfg.stop_tool_acc_m_s2)
@@ -649,11 +654,8 @@ class URArm:
                 if m.stop_event.wait(self._period):
                     return
                 with self._lock:
-                    if m.stop_event.is_set() or m.state != MotionState.RUNNING:
+                    if self._motion_must_end(m):
                         return
-                    fault = self._motion_fault()
-                    if fault is not None:
-                        return self._abort(m, fault)
                     st = self._c("getAsyncOperationProgressEx")
                     if st.isAsyncOperationRunning():
                         seen_running = True
