@@ -252,9 +252,19 @@ class FakeNav2Server:
 
     # ------------------------------------------------------------- execution
 
+    def _final_pose(self, goal: FakeGoal) -> np.ndarray:
+        """Where a succeeding goal parks the base (subclasses add a parking error)."""
+        return goal.T_goal.copy()
+
+    def _move_base(self, T_map_mobile: np.ndarray) -> None:
+        """Put the base at ``T_map_mobile`` and publish the pose."""
+        self.T_map_mobile = T_map_mobile.copy()
+        self.publish_pose()
+
     def _execute(self, goal: FakeGoal) -> None:
         s = self.script
         T_start = self.T_map_mobile.copy()
+        T_final = self._final_pose(goal)
         self.publish_status()
         n = s.feedbacks
         for i in range(n):
@@ -262,19 +272,17 @@ class FakeNav2Server:
                 break
             frac = (i + 1) / (n + 1)
             T_now = T_start.copy()
-            T_now[:3, 3] = T_start[:3, 3] + frac * (goal.T_goal[:3, 3] - T_start[:3, 3])
-            self.T_map_mobile = T_now
+            T_now[:3, 3] = T_start[:3, 3] + frac * (T_final[:3, 3] - T_start[:3, 3])
+            self._move_base(T_now)
             fb = Feedback(goal_id=goal.goal_id, frame_id=self.config.frame_id, T_current=T_now,
                           navigation_time_s=(i + 1) * s.feedback_period_s, estimated_time_remaining_s=1.0 - frac,
                           number_of_recoveries=0, distance_remaining_m=s.start_distance_m * (1.0 - frac))
             self._publish("feedback", self.msgs.feedback_message(fb, time.time()))
             goal.feedbacks_sent += 1
-            self.publish_pose()
         if goal.cancel.is_set():
             goal.status = STATUS_CANCELED
         elif s.outcome == "succeed":
-            self.T_map_mobile = goal.T_goal.copy()
-            self.publish_pose()
+            self._move_base(T_final)
             goal.status = STATUS_SUCCEEDED
         elif s.outcome == "abort":
             goal.status = STATUS_ABORTED

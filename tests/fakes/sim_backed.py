@@ -31,7 +31,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from drivers.nav2.messages import STATUS_CANCELED, STATUS_SUCCEEDED, Feedback
 from mmpa_bt.geometry import T_from_xyzrpy
 from mmpa_bt.kinematics import UR5E
 from tests.fakes.fake_nav2 import FakeGoal, FakeNav2Server, Nav2Script
@@ -169,31 +168,7 @@ class SimBackedNav2Server(FakeNav2Server):
 
     def _move_base(self, T_map_mobile: np.ndarray) -> None:
         self.world.set_base_pose(T_map_mobile)
-        self.T_map_mobile = T_map_mobile.copy()
-        self.publish_pose()
+        super()._move_base(T_map_mobile)
 
-    def _execute(self, goal: FakeGoal) -> None:
-        s = self.script
-        T_start = self.T_map_mobile.copy()
-        T_final = goal.T_goal @ T_from_xyzrpy(self.parking_error_xyzrpy)
-        self.publish_status()
-        n = s.feedbacks
-        for i in range(n):
-            if goal.cancel.wait(s.feedback_period_s) or self._closed:
-                break
-            frac = (i + 1) / (n + 1)
-            T_now = T_start.copy()
-            T_now[:3, 3] = T_start[:3, 3] + frac * (T_final[:3, 3] - T_start[:3, 3])
-            self._move_base(T_now)
-            fb = Feedback(goal_id=goal.goal_id, frame_id=self.config.frame_id, T_current=T_now,
-                          navigation_time_s=(i + 1) * s.feedback_period_s, estimated_time_remaining_s=1.0 - frac,
-                          number_of_recoveries=0, distance_remaining_m=s.start_distance_m * (1.0 - frac))
-            self._publish("feedback", self.msgs.feedback_message(fb, time.time()))
-            goal.feedbacks_sent += 1
-        if goal.cancel.is_set():
-            goal.status = STATUS_CANCELED
-        else:
-            self._move_base(T_final)
-            goal.status = STATUS_SUCCEEDED
-        self.publish_status()
-        goal.done.set()
+    def _final_pose(self, goal: FakeGoal) -> np.ndarray:
+        return goal.T_goal @ T_from_xyzrpy(self.parking_error_xyzrpy)
