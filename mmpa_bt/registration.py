@@ -21,6 +21,10 @@ Pipeline (seconds per stage in ``RegistrationResult.stages``):
    when the target is flat (geometrically unreliable) or FGR scores low, and both frames
    have images. Each candidate is refined at the coarsest level and scored; the best wins.
 5. ``icp``: the remaining levels of coloured point-to-plane ICP (Gauss-Newton, early exit).
+   When the result overlaps the target by less than ``confident_overlap`` (a partial view,
+   e.g. a base turned by 25-35 deg), one method's answer is not trusted: every method runs,
+   every candidate is refined, and a pose is kept only when two independent methods (init,
+   FGR, image) reach it (``corroborated_by``); otherwise the result fails.
 6. ``verdict``: overlap (fitness or target coverage), colour agreement, fitness collapse
    between scales, and the conditioning of the information matrix.
 
@@ -36,6 +40,7 @@ view does not constrain all six degrees of freedom (``weak_directions`` names th
 
 from __future__ import annotations
 
+import contextlib
 import re
 import time
 from dataclasses import dataclass, field
@@ -102,9 +107,21 @@ class RegistrationConfig(BaseModel):
     image_inlier_factor: float = Field(3.0, gt=0, description="RANSAC inlier distance / voxel_m")
     # verdict
     min_fitness: float = Field(
-        0.3, ge=0, le=1,
+        0.2, ge=0, le=1,
         description="overlap below this -> failed; overlap is the larger of the source-side fitness and "
                     "the target coverage, so a wide view that contains the taught scene passes")
+    # measured on Site 2' views turned 22-35 deg (scripts in the issue-4 note): wrong poses that
+    # fit a partial view reached an overlap of 0.36; right ones went down to 0.2
+    confident_overlap: float = Field(
+        0.5, ge=0, le=1,
+        description="below this overlap one method's estimate is not enough: two independent methods "
+                    "(init, fgr, image) must reach the same pose after refinement (a flat target cannot be "
+                    "corroborated: its geometry is unreliable, so below this it fails)")
+    corroboration_fgr_retries: int = Field(4, ge=0, description="extra FGR seeds tried while a low-overlap "
+                                                                  "estimate has no corroboration")
+    agree_distance_factor: float = Field(
+        2.0, gt=0, description="two refined estimates agree when they move the source points by at most this x "
+                               "the finest voxel (RMS)")
     min_color_coverage: float = Field(
         0.2, ge=0, le=1,
         description="coloured: fraction of target points with a source point within the finest distance AND "
@@ -181,6 +198,8 @@ class RegistrationResult:
     voxel_m: float | None = None
     init_score: float | None = None
     candidates: dict[str, float] = field(default_factory=dict)
+    candidate_transforms: dict[str, np.ndarray] = field(default_factory=dict)
+    corroborated_by: list[str] = field(default_factory=list)
 
 
 # --------------------------------------------------------------------------- inputs
@@ -402,37 +421,89 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
         why = "; ".join(global_notes) if global_notes else "no candidate"
         return result(None, f"no coarse alignment: {why}" + ("" if T_init is not None else " (no init given)"))
     method = "image" if (planar and "image" in candidates) else max(candidates, key=lambda k: candidates[k][1])
-    T, _ = candidates[method]
-    method = method.split("#")[0]
-    extra["used_global"] = method != "init"
-    extra["global_method"] = None if method == "init" else method
 
     # 5. remaining ICP levels --------------------------------------------------------
     t0 = time.perf_counter()
-    coarse_fitness = evaluate(src_levels[0], ref.levels[0], T, dist(ref.levels[0]))[0]
-    information = None
-    # a flat target registered from its image: only the directions the geometry constrains are
-    # refined (finest level, point-to-plane), the in-plane pose stays the image estimate's
-    flat_from_image = planar and method == "image"
-    for i in range(1, len(ref.levels)) if not flat_from_image else [len(ref.levels) - 1]:
-        last = i == len(ref.levels) - 1
-        use_color = colored and not flat_from_image and (not last or planar or cfg.fine_colored)
-        try:
+
+    def refine(name: str) -> tuple[np.ndarray, np.ndarray | None]:
+        """The remaining levels from candidate ``name``: (T, information); RuntimeError from ICP."""
+        T = candidates[name][0]
+        information = None
+        # a flat target registered from its image: only the directions the geometry constrains are
+        # refined (finest level, point-to-plane), the in-plane pose stays the image estimate's
+        flat_from_image = planar and name == "image"
+        for i in range(1, len(ref.levels)) if not flat_from_image else [len(ref.levels) - 1]:
+            last = i == len(ref.levels) - 1
+            use_color = colored and not flat_from_image and (not last or planar or cfg.fine_colored)
             out = icp(src_levels[i], ref.levels[i], T, dist(ref.levels[i]), cfg.level_iterations[i], use_color,
                       cfg.lambda_geometric, cfg.icp_tolerance if last else cfg.coarse_tolerance,
                       weak_eigenvalue=cfg.flat_refine_eigenvalue if flat_from_image else None)
-        except RuntimeError as exc:
-            stages["icp"] = time.perf_counter() - t0
-            return result(T, f"ICP failed at voxel {ref.levels[i].voxel_m * 1000:.1f} mm: {_open3d_message(exc)}")
-        T = out.T
-        information = out.information
-    if information is None:        # a single level: the system at the coarse estimate
-        try:
-            information = icp(src_levels[0], ref.levels[0], T, dist(ref.levels[0]), 1, colored,
-                              cfg.lambda_geometric, cfg.icp_tolerance).information
-        except RuntimeError:
-            information = None
+            T, information = out.T, out.information
+        if information is None:        # a single level: the system at the coarse estimate
+            try:
+                information = icp(src_levels[0], ref.levels[0], T, dist(ref.levels[0]), 1, colored,
+                                  cfg.lambda_geometric, cfg.icp_tolerance).information
+            except RuntimeError:
+                information = None
+        return T, information
+
+    def overlap_of(T: np.ndarray) -> float:
+        fit = evaluate(src_levels[-1], ref.fine, T, dist(ref.fine))[0]
+        cov = _target_coverage(src_levels[-1], ref.levels[score_i], dist(ref.levels[score_i]), T, False, 0.0)[0]
+        return max(fit, cov)
+
+    try:
+        T, information = refine(method)
+    except RuntimeError as exc:
+        stages["icp"] = time.perf_counter() - t0
+        return result(candidates[method][0], f"ICP failed from the {method.split('#')[0]} estimate: "
+                                             f"{_open3d_message(exc)}")
     stages["icp"] = time.perf_counter() - t0
+
+    # 5b. corroboration: a partial view can fit the wrong place well -----------------
+    if overlap_of(T) < cfg.confident_overlap and not planar:
+        t0 = time.perf_counter()
+        for name in ("fgr", "image"):          # every independent method has its say
+            if name in candidates or (name == "image" and not image_ok):
+                continue
+            T_g, note = _fgr_stage(src_cloud.points, ref, cfg, seed=cfg.seed) if name == "fgr" else \
+                _image_stage(source, ref, cfg)
+            global_notes.append(f"{name}: {note}")
+            if T_g is not None and (got := coarse_refine(T_g)) is not None:
+                candidates[name] = got
+        refined = {method: (T, information)}
+        tolerance_m = cfg.agree_distance_factor * ref.fine.voxel_m
+        for name in candidates:
+            if name not in refined:
+                with contextlib.suppress(RuntimeError):
+                    refined[name] = refine(name)
+        chosen, groups = _corroborated(refined, src_levels[-1].points, tolerance_m, overlap_of)
+        # FGR samples its tuples at random: a hard view gets more draws before it is refused
+        retry = cfg.fgr_retries
+        while chosen is None and retry < cfg.fgr_retries + cfg.corroboration_fgr_retries:
+            retry += 1
+            T_g, note = _fgr_stage(src_cloud.points, ref, cfg, seed=cfg.seed + 1000 * retry)
+            global_notes.append(f"fgr#{retry}: {note}")
+            if T_g is None or (got := coarse_refine(T_g)) is None:
+                continue
+            candidates[f"fgr#{retry}"] = got
+            with contextlib.suppress(RuntimeError):
+                refined[f"fgr#{retry}"] = refine(f"fgr#{retry}")
+                chosen, groups = _corroborated(refined, src_levels[-1].points, tolerance_m, overlap_of)
+        extra["candidates"] = {k: float(v[1]) for k, v in candidates.items()}
+        extra["candidate_transforms"] = {k: v[0] for k, v in candidates.items()}
+        stages["icp"] += time.perf_counter() - t0
+        if chosen is None:
+            summary = ", ".join(f"{k}: overlap {overlap_of(v[0]):.2f}" for k, v in refined.items())
+            return result(T, f"low overlap {overlap_of(T):.3f} < confident_overlap {cfg.confident_overlap:.2f} and "
+                             f"no two independent methods (init, fgr, image) agree on the pose ({summary})")
+        method = chosen
+        T, information = refined[chosen]
+        extra["corroborated_by"] = groups
+    method = method.split("#")[0]
+    extra["used_global"] = method != "init"
+    extra["global_method"] = None if method == "init" else method
+    coarse_fitness = evaluate(src_levels[0], ref.levels[0], T, dist(ref.levels[0]))[0]
 
     # 6. verdict ----------------------------------------------------------------------
     t0 = time.perf_counter()
@@ -456,6 +527,9 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
         return result(T, f"low overlap: fitness {fitness:.3f} and target coverage {coverage:.3f} < min_fitness "
                          f"{cfg.min_fitness:.3f} (inlier rmse {rmse * 1000:.1f} mm within {fine_d * 1000:.1f} mm)",
                       fitness, rmse, **kw)
+    if planar and overlap < cfg.confident_overlap:
+        return result(T, f"low overlap on a flat target: {overlap:.3f} < confident_overlap {cfg.confident_overlap:.2f} "
+                         "(its geometry cannot corroborate the image estimate)", fitness, rmse, **kw)
     if (color_coverage is not None and color_coverage < cfg.min_color_coverage
             and color_coverage < cfg.min_color_agreement * coverage and color_corr < cfg.min_color_correlation):
         return result(T, f"colours disagree: only {color_coverage:.3f} of the target matches in colour "
@@ -484,6 +558,30 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
 
 
 # --------------------------------------------------------------------------- stages
+
+
+def _corroborated(refined: dict[str, tuple[np.ndarray, Any]], points: np.ndarray, tolerance_m: float,
+                  overlap_of: Any) -> tuple[str | None, list[str]]:
+    """The refined candidate that another METHOD (``init``, ``fgr`` with any seed, ``image``)
+    reaches too, the best overlap first: (its name, the methods that agree), or (None, []).
+
+    Two estimates agree when they move ``points`` (source frame, m) by at most
+    ``tolerance_m`` RMS; runs of one method with other seeds are not independent evidence."""
+    best: tuple[float, str, list[str]] | None = None
+    for name, (T_a, _) in refined.items():
+        groups = sorted({other.split("#")[0] for other, (T_b, _) in refined.items()
+                         if _rms_displacement(T_a, T_b, points) <= tolerance_m})
+        if len(groups) >= 2:
+            ov = overlap_of(T_a)
+            if best is None or ov > best[0]:
+                best = (ov, name, groups)
+    return (best[1], best[2]) if best is not None else (None, [])
+
+
+def _rms_displacement(T_a: np.ndarray, T_b: np.ndarray, points: np.ndarray) -> float:
+    """RMS distance (m) between ``points`` moved by ``T_a`` and by ``T_b``."""
+    d = points @ (T_a[:3, :3] - T_b[:3, :3]).T + (T_a[:3, 3] - T_b[:3, 3])
+    return float(np.sqrt(np.mean(np.sum(d * d, axis=1)))) if len(points) else 0.0
 
 
 def geometric_planarity(lv: "Level") -> float:
