@@ -16,6 +16,8 @@ offset dT_C is within alpha, else ``IPE_NOT_CONVERGED`` (retryable). Other reaso
 ``SENSOR_FAULT`` (empty frame, camera fault), ``IPE_REGISTRATION_FAILED`` (registration
 did not converge), ``IPE_DEGENERATE`` (a result flagged ``degenerate``), ``TIMEOUT``
 (``params.timeout_s`` bounds motion + capture + registration), ``DRIVER_LOST``,
+``IPE_REGISTRATION_FAILED`` also for an estimate beyond ``params.max_base_offset`` (a base
+offset no parked ground vehicle has: the arm does not move on it),
 ``EXECUTION_FAULT`` (the move failed).
 """
 
@@ -179,6 +181,21 @@ class IPEIteration(RobotBehaviour):
         result = self.ctx.register(frame, target, config=self.ctx.registration_config, init_T_target_source=np.eye(4))
         return _Capture(valid, result, time.perf_counter() - t0)
 
+    def _implausible(self, dT_B: np.ndarray) -> str | None:
+        """Why the base offset ``dT_B`` cannot be a parked base (``params.max_base_offset``), or None."""
+        limits = getattr(self.params, "max_base_offset", None)
+        if limits is None:
+            return None
+        offset_m = translation_norm(dT_B)
+        tilt_deg = float(np.degrees(np.arccos(np.clip(dT_B[2, 2], -1.0, 1.0))))
+        if offset_m > limits.translation_m:
+            return (f"implausible estimate: the base would be {offset_m:.3f} m from where it was taught "
+                    f"(max_base_offset.translation_m {limits.translation_m:g})")
+        if tilt_deg > limits.tilt_deg:
+            return (f"implausible estimate: the base would be tilted by {tilt_deg:.1f} deg against the taught "
+                    f"base (max_base_offset.tilt_deg {limits.tilt_deg:g})")
+        return None
+
     def _abandon_worker(self) -> None:
         if self._future is not None:
             self._future.cancel()        # a running registration cannot be interrupted: it is left to finish
@@ -214,6 +231,10 @@ class IPEIteration(RobotBehaviour):
         dT_C = camera_offset_from_registration(np.asarray(result.T_target_source, dtype=float))
         T_base_camera_k = self.ctx.kinematics.fk(self.q_capture) @ self.ctx.T_tcp_camera
         dT_B = update_base_offset(T_base_camera_k, dT_C, self.T_base_camera_0)
+        if (implausible := self._implausible(dT_B)) is not None:
+            self.emit("ipe_iteration", k=k, converged=False, fitness=float(result.fitness),
+                      register_s=register_s, failure=implausible)
+            return self.fail(Reason.IPE_REGISTRATION_FAILED, f"iteration {k}: {implausible}")
         translation_m = translation_norm(dT_C)
         rotation_deg = rotation_angle_deg(dT_C)
         dT_C_xyzrpy = xyzrpy_from_T(dT_C).tolist()

@@ -128,14 +128,28 @@ class AlphaParams(BaseModel):
     rotation_deg: float = Field(default=0.5, gt=0)
 
 
+class BaseOffsetLimits(BaseModel):
+    """The largest base offset dT_B an IPE estimate may imply for a parked ground vehicle:
+    ``translation_m`` (m) and ``tilt_deg`` (deg, angle between the taught and the current
+    arm-base z axes; a speed bump tilts a base by a few degrees)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
+
+    translation_m: float = Field(default=1.0, gt=0)
+    tilt_deg: float = Field(default=15.0, gt=0)
+
+
 class IPEParams(NodeParams):
     """``ipe``: one IPE iteration: move to the sampling pose, capture, register, update dT_B.
 
     Succeeds when the camera offset is within ``alpha``; wrap it in ``retry`` for beta.
-    ``timeout_s`` bounds the whole iteration (motion + capture + registration).
+    ``timeout_s`` bounds the whole iteration (motion + capture + registration). An estimate
+    beyond ``max_base_offset`` fails the iteration (``IPE_REGISTRATION_FAILED``) before the
+    arm moves on it.
     """
 
     alpha: AlphaParams = Field(default_factory=AlphaParams)
+    max_base_offset: BaseOffsetLimits = Field(default_factory=BaseOffsetLimits)
     timeout_s: float = Field(default=60.0, gt=0)
 
 

@@ -12,7 +12,7 @@ from py_trees.common import Status
 from behaviors import blackboard as bb
 from behaviors.ipe import IPEIteration
 from mmpa_bt.geometry import T_from_xyzrpy, inv_T, make_T
-from mmpa_bt.nodes import AlphaParams, IPEParams
+from mmpa_bt.nodes import AlphaParams, BaseOffsetLimits, IPEParams
 from tests.fakes.fake_bundle import T_TCP_CAMERA
 from tests.fakes.fake_camera import FakeCamera
 from tests.fakes.harness import fresh_blackboard_fixture, make_world, tick_until_done, tick_while
@@ -97,7 +97,8 @@ def test_unreachable_sampling_pose_fails_without_any_motion():
 
 def test_estimate_that_leaves_the_workspace_is_unreachable_at_the_next_iteration():
     w = make_world(dT_B_true=T_from_xyzrpy([1.5, 0.0, 0.0, 0.0, 0.0, 0.0]))
-    ipe = IPEIteration("ipe", w.ctx, PARAMS)
+    params = IPEParams(alpha=PARAMS.alpha, max_base_offset=BaseOffsetLimits(translation_m=2.0))
+    ipe = IPEIteration("ipe", w.ctx, params)
     assert tick_until_done(ipe) == Status.FAILURE
     assert bb.get("reason") == "IPE_NOT_CONVERGED"
     assert tick_until_done(ipe) == Status.FAILURE
@@ -134,6 +135,31 @@ def test_registration_failure_is_reported_with_its_cause():
     assert bb.get("reason") == "IPE_REGISTRATION_FAILED"
     assert "fitness 0.05 below the minimum" in bb.get("reason_message")
     assert bb.get("ipe_iterations") == [] and bb.get("dT_B") is None
+
+
+@pytest.mark.parametrize("dT_B_true_xyzrpy, what", [
+    ([0.05, 0.0, 0.0, 25.0, 0.0, 0.0], "tilted by 25.0 deg"),
+    ([0.0, 0.0, 0.0, 0.0, -18.0, 10.0], "tilted by 18.0 deg"),
+    ([0.9, 0.6, 0.0, 0.0, 0.0, 0.0], "1.082 m from where it was taught"),
+])
+def test_an_implausible_base_offset_fails_before_the_arm_moves_on_it(dT_B_true_xyzrpy, what):
+    """A registration that says the base is tilted 25 deg or 1 m away is not believed."""
+    w = make_world(dT_B_true=T_from_xyzrpy(dT_B_true_xyzrpy))
+    ipe = IPEIteration("ipe", w.ctx, PARAMS)
+    assert tick_until_done(ipe) == Status.FAILURE
+    assert bb.get("reason") == "IPE_REGISTRATION_FAILED"
+    assert "implausible estimate" in bb.get("reason_message") and what in bb.get("reason_message")
+    assert bb.get("ipe_iterations") == [] and bb.get("dT_B") is None
+    assert len(w.arm.move_calls) == 1                  # only the move to the taught sampling pose
+
+
+def test_the_base_offset_limits_are_parameters():
+    w = make_world(dT_B_true=T_from_xyzrpy([0.05, 0.0, 0.0, 25.0, 0.0, 0.0]))
+    params = IPEParams(alpha=PARAMS.alpha, max_base_offset=BaseOffsetLimits(tilt_deg=30.0))
+    ipe = IPEIteration("ipe", w.ctx, params)
+    assert tick_until_done(ipe) == Status.FAILURE
+    assert bb.get("reason") == "IPE_NOT_CONVERGED"     # believed: within the operator's limits
+    assert len(bb.get("ipe_iterations")) == 1
 
 
 def test_degenerate_registration():
