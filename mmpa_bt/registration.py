@@ -464,7 +464,8 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
     if overlap_of(T) < cfg.confident_overlap and not planar:
         t0 = time.perf_counter()
         for name in ("fgr", "image"):          # every independent method has its say
-            if name in candidates or (name == "image" and not image_ok):
+            tried = any(note.startswith(f"{name}:") for note in global_notes)
+            if name in candidates or tried or (name == "image" and not image_ok):
                 continue
             T_g, note = _fgr_stage(src_cloud.points, ref, cfg, seed=cfg.seed) if name == "fgr" else \
                 _image_stage(source, ref, cfg)
