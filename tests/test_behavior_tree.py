@@ -59,7 +59,7 @@ def test_task_succeeds_and_the_path_is_the_taught_one_in_the_world():
 
 
 def test_unreachable_ipe_runs_the_recover_branch():
-    w = make_world(dT_B_true=T_from_xyzrpy([1.5, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    w = make_world(dT_B_true=T_from_xyzrpy([0.95, 0.0, 0.0, 0.0, 0.0, 0.0]))
     root = build_tree(w.ctx)
     assert tick_until_done(root) == Status.FAILURE
     assert bb.get("reason") == "IPE_UNREACHABLE"

@@ -38,6 +38,7 @@ class Rig:
         self.config = Nav2Config(**cfg)
         self.fake = FakeNav2Server(server_session, server_config or self.config, script or Nav2Script(),
                                    T_map_mobile=start, publish_pose=publish_pose)
+        assert self.fake.wait_reachable(client_session), "the fake Nav2 server's queryables are not reachable"
         self.base = Nav2Base(self.config, client_session)
 
     def wait_done(self, nav_id, timeout_s=10.0):
@@ -337,6 +338,7 @@ def test_served_as_a_base_client_over_the_bus(sessions):
     server_session, client_session = sessions
     # the fake Nav2 and the runner's client share one session; the driver serves on the other
     fake = FakeNav2Server(client_session, Nav2Config(), Nav2Script(feedbacks=2), T_map_mobile=START)
+    assert fake.wait_reachable(server_session)
     try:
         with Nav2Base(Nav2Config(), server_session) as base, \
                 serve_drivers(server_session, "r1", base=base, watch_runner=False), \

@@ -163,6 +163,7 @@ class SimBackedRobot:
         self.nav2 = st.enter_context(SimBackedNav2Server(
             nav_session, Nav2Config.from_section(self.cfg.nav2), self.world, PARKING_ERROR,
             script=Nav2Script(feedbacks=3, feedback_period_s=0.05)))
+        assert self.nav2.wait_reachable(self.server), "the fake Nav2 server is not reachable from the robot PC"
         # the real drivers over their fakes
         self.controller = SimBackedURController(self.world, kinematics=UR5E)
         fake_rtde = FakeRTDE(self.controller)

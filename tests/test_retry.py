@@ -144,7 +144,7 @@ def test_fatal_ipe_outcomes_end_the_retry_at_once(outcome, reason):
 
 
 def test_unreachable_after_a_retry_is_the_reported_reason():
-    w = make_world(dT_B_true=T_from_xyzrpy([1.5, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    w = make_world(dT_B_true=T_from_xyzrpy([0.95, 0.0, 0.0, 0.0, 0.0, 0.0]))
     retry = ReasonAwareRetry("retry", IPEIteration("ipe", w.ctx, IPEParams()), attempts=5)
     assert tick_until_done(retry) == Status.FAILURE
     assert bb.get("reason") == "IPE_UNREACHABLE"           # the retried IPE_NOT_CONVERGED did not pin it

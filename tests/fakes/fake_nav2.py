@@ -294,6 +294,21 @@ class FakeNav2Server:
         self.publish_status()
         goal.done.set()
 
+    def wait_reachable(self, client_session, timeout_s: float = 10.0) -> bool:
+        """True once ``client_session`` routes queries to this server's action queryables.
+
+        Zenoh propagates declarations asynchronously: a query sent before the route exists
+        gets no reply at once ("no reply ... waited 0.00 s"), so rigs wait for it first."""
+        from tests.fakes.clock import wait_until
+
+        queriers = [client_session.declare_querier(self.keys[name]) for name in ("send_goal", "get_result",
+                                                                                 "cancel_goal")]
+        try:
+            return wait_until(lambda: all(q.matching_status.matching for q in queriers), timeout_s)
+        finally:
+            for q in queriers:
+                q.undeclare()
+
     def close(self) -> None:
         self._closed = True
         for g in list(self.goals.values()):
