@@ -14,6 +14,9 @@ Keys (value types; frames per DESIGN.md §3):
 - ``ipe_iterations`` (list[dict]): one record per IPE iteration that produced an estimate:
   ``{k, dT_C: [x, y, z, roll, pitch, yaw] (m, deg), translation_m, rotation_deg, fitness,
   inlier_rmse, register_s, dT_B: 4x4 nested list}``.
+- ``ipe_search`` (list[dict]): the views from which IPE did not recognise the scene before it
+  had any estimate (the taught view, then the search views turned about the arm base):
+  ``{k, yaw_deg, failure}``.
 - ``ipe_converged`` (bool): the last IPE iteration's camera offset was within alpha.
 - ``adapted_path`` (TaughtPath | None): the taught path in the current arm-base frame.
 - ``path_motion_id`` (str | None): the arm motion id of the executed path.
@@ -39,6 +42,7 @@ KEYS: dict[str, Callable[[], Any]] = {
     "last_failure": lambda: None,
     "dT_B": lambda: None,
     "ipe_iterations": list,
+    "ipe_search": list,
     "ipe_converged": lambda: False,
     "adapted_path": lambda: None,
     "path_motion_id": lambda: None,

@@ -34,7 +34,9 @@ from py_trees.common import Status
 from behaviors.context import RobotContext
 from behaviors.robot_behaviour import RobotBehaviour
 from drivers.clients import DriverError, MotionStatus
-from mmpa_bt.geometry import rotation_angle_deg, translation_norm, xyzrpy_from_T
+from scipy.spatial.transform import Rotation
+
+from mmpa_bt.geometry import make_T, rotation_angle_deg, translation_norm, xyzrpy_from_T
 from mmpa_bt.reasons import Reason
 
 #: fraction of the joint velocity / acceleration limits for the IPE sampling moves
@@ -55,8 +57,8 @@ class _Capture:
 class IPEIteration(RobotBehaviour):
     """One IPE iteration: move to the next sampling pose, capture, register, update dT_B."""
 
-    READS = ("ipe_iterations", "dT_B")
-    WRITES = ("ipe_iterations", "dT_B", "ipe_converged")
+    READS = ("ipe_iterations", "ipe_search", "dT_B")
+    WRITES = ("ipe_iterations", "ipe_search", "dT_B", "ipe_converged")
 
     def __init__(self, name: str, ctx: RobotContext, params: Any):
         super().__init__(name, ctx, params)
@@ -64,6 +66,7 @@ class IPEIteration(RobotBehaviour):
         self.q_goal: np.ndarray | None = None
         self.T_base_camera_0: np.ndarray | None = None
         self.dT_B_prior: np.ndarray | None = None
+        self.search_yaw_deg: float | None = None      # the view's turn while the scene is not yet recognised
         self.q_capture: np.ndarray | None = None
         self._executor: concurrent.futures.ThreadPoolExecutor | None = None
         self._future: concurrent.futures.Future | None = None
@@ -77,12 +80,20 @@ class IPEIteration(RobotBehaviour):
         self._future = None
         ctx = self.ctx
         iterations = list(self.bb.ipe_iterations)
-        self.k = len(iterations) + 1
+        searched = list(self.bb.ipe_search)
+        self.k = len(iterations) + len(searched) + 1
         if self.bb.dT_B is None:
             if iterations:
                 raise RuntimeError("ipe: iterations are recorded but dT_B is unset (blackboard corrupted)")
-            self.dT_B_prior = np.eye(4)      # paper: the base is assumed where it was taught at k = 1
+            views = self._search_views()
+            if len(searched) >= len(views):
+                raise RuntimeError(f"ipe: {len(searched)} search views recorded but only {len(views)} exist "
+                                   "(blackboard corrupted)")
+            # paper: the base is assumed where it was taught at k = 1; then the search hypotheses
+            self.search_yaw_deg = views[len(searched)]
+            self.dT_B_prior = make_T(Rotation.from_euler("z", self.search_yaw_deg, degrees=True).as_matrix())
         else:
+            self.search_yaw_deg = None
             self.dT_B_prior = np.asarray(self.bb.dT_B, dtype=float)
         bundle = ctx.bundle
         self.T_base_camera_0 = np.asarray(bundle.T_base_tcp_sampling, dtype=float) @ np.asarray(bundle.T_tcp_camera, dtype=float)
@@ -181,6 +192,27 @@ class IPEIteration(RobotBehaviour):
         result = self.ctx.register(frame, target, config=self.ctx.registration_config, init_T_target_source=np.eye(4))
         return _Capture(valid, result, time.perf_counter() - t0)
 
+    def _search_views(self) -> list[float]:
+        """The turns (deg, about the arm base z axis) of the views tried until the scene is recognised."""
+        return [0.0] + [float(a) for a in getattr(self.params, "search_yaw_deg", [])]
+
+    def _search_on(self, k: int, failure: str | None) -> Status:
+        """The scene was not recognised from this view: record it; look from the next search view
+        (retryable ``IPE_NOT_CONVERGED``), or fail with ``IPE_REGISTRATION_FAILED`` after the last."""
+        views = self._search_views()
+        searched = list(self.bb.ipe_search) + [{"k": k, "yaw_deg": self.search_yaw_deg, "failure": failure}]
+        self.bb.ipe_search = searched
+        where = "the taught view" if self.search_yaw_deg == 0.0 else f"the view turned {self.search_yaw_deg:+g} deg"
+        if len(searched) < len(views):
+            self.emit("ipe_search", k=k, yaw_deg=self.search_yaw_deg, next_yaw_deg=views[len(searched)])
+            return self.fail(Reason.IPE_NOT_CONVERGED,
+                             f"iteration {k}: scene not recognised from {where} ({failure}); "
+                             f"next: the view turned {views[len(searched)]:+g} deg")
+        tried = ", ".join(f"{v:+g}" for v in views)
+        return self.fail(Reason.IPE_REGISTRATION_FAILED,
+                         f"iteration {k}: registration failed: {failure}"
+                         + (f" (scene not recognised from any search view: {tried} deg)" if len(views) > 1 else ""))
+
     def _implausible(self, dT_B: np.ndarray) -> str | None:
         """Why the base offset ``dT_B`` cannot be a parked base (``params.max_base_offset``), or None."""
         limits = getattr(self.params, "max_base_offset", None)
@@ -227,6 +259,8 @@ class IPEIteration(RobotBehaviour):
         if not result.converged:
             self.emit("ipe_iteration", k=k, converged=False, fitness=float(result.fitness),
                       register_s=register_s, failure=result.failure)
+            if self.search_yaw_deg is not None:
+                return self._search_on(k, result.failure)
             return self.fail(Reason.IPE_REGISTRATION_FAILED, f"iteration {k}: registration failed: {result.failure}")
         dT_C = camera_offset_from_registration(np.asarray(result.T_target_source, dtype=float))
         T_base_camera_k = self.ctx.kinematics.fk(self.q_capture) @ self.ctx.T_tcp_camera

@@ -150,7 +150,20 @@ class IPEParams(NodeParams):
 
     alpha: AlphaParams = Field(default_factory=AlphaParams)
     max_base_offset: BaseOffsetLimits = Field(default_factory=BaseOffsetLimits)
+    search_yaw_deg: list[float] = Field(
+        default_factory=lambda: [25.0, -25.0], max_length=8,
+        description="when the taught view does not recognise the scene (a base turned far), look again "
+                    "from the sampling pose turned by each of these angles about the arm base's z axis (deg), "
+                    "one per retry attempt; [] turns the search off")
     timeout_s: float = Field(default=60.0, gt=0)
+
+    @field_validator("search_yaw_deg")
+    @classmethod
+    def _search_angles(cls, v: list[float]) -> list[float]:
+        bad = [a for a in v if not 0.0 < abs(a) <= 90.0]
+        if bad:
+            raise ValueError(f"search angles must be non-zero and within +-90 deg, got {bad}")
+        return v
 
 
 class AdaptPathParams(NodeParams):

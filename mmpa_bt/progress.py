@@ -66,6 +66,11 @@ class ProgressPrinter:
                   f"(alpha {_f(alpha.get('translation_m'), '.2f', 1000)} mm, {_f(alpha.get('rotation_deg'), '.2f')} deg) "
                   f"{verdict}; fitness {_f(ev.get('fitness'), '.3f')}, registration {_f(ev.get('register_s'), '.2f')} s")
 
+    def _on_ipe_search(self, ev: dict[str, Any]) -> None:
+        self.line(f"IPE iteration {self._k(ev)}: scene not recognised from the view turned "
+                  f"{_f(ev.get('yaw_deg'), '+.0f')} deg; looking from the view turned "
+                  f"{_f(ev.get('next_yaw_deg'), '+.0f')} deg about the arm base")
+
     def _on_retry(self, ev: dict[str, Any]) -> None:
         self.line(f"retry: run {ev.get('run')}/{ev.get('attempts')} ended {ev.get('reason')}; trying again")
 

@@ -153,6 +153,7 @@ def ipe_section() -> dict[str, Any]:
     return {
         "converged": bool(_bb_get("ipe_converged", False)),
         "iterations": list(_bb_get("ipe_iterations", []) or []),
+        "search": list(_bb_get("ipe_search", []) or []),
         "dT_B": None if dT_B is None else np.asarray(dT_B).tolist(),
     }
 

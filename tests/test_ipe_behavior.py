@@ -8,6 +8,7 @@ import time
 import numpy as np
 import pytest
 from py_trees.common import Status
+from scipy.spatial.transform import Rotation
 
 from behaviors import blackboard as bb
 from behaviors.ipe import IPEIteration
@@ -128,9 +129,12 @@ def test_camera_errors_map_to_reasons(code, reason):
     assert "capture failed" in bb.get("reason_message")
 
 
+NO_SEARCH = IPEParams(alpha=PARAMS.alpha, search_yaw_deg=[])
+
+
 def test_registration_failure_is_reported_with_its_cause():
     w = make_world(script=["not_converged"])
-    ipe = IPEIteration("ipe", w.ctx, PARAMS)
+    ipe = IPEIteration("ipe", w.ctx, NO_SEARCH)
     assert tick_until_done(ipe) == Status.FAILURE
     assert bb.get("reason") == "IPE_REGISTRATION_FAILED"
     assert "fitness 0.05 below the minimum" in bb.get("reason_message")
@@ -168,6 +172,68 @@ def test_degenerate_registration():
     assert tick_until_done(ipe) == Status.FAILURE
     assert bb.get("reason") == "IPE_DEGENERATE"
     assert bb.get("dT_B") is None
+    assert bb.get("ipe_search") == []                  # a view that cannot constrain the pose: no search
+
+
+# ------------------------------------------------------------------ search views
+
+
+def _turned(yaw_deg: float) -> np.ndarray:
+    return make_T(Rotation.from_euler("z", yaw_deg, degrees=True).as_matrix())
+
+
+def test_a_scene_not_recognised_from_the_taught_view_is_searched_for_turned_views():
+    """The base turned far: the taught view fails, the view turned +25 deg about the arm base
+    recognises the scene, and IPE goes on from that estimate."""
+    w = make_world(script=["not_converged"])
+    ipe = IPEIteration("ipe", w.ctx, PARAMS)
+    assert tick_until_done(ipe) == Status.FAILURE
+    assert bb.get("reason") == "IPE_NOT_CONVERGED"              # retryable: there is a next view
+    assert "scene not recognised from the taught view" in bb.get("reason_message")
+    assert "next: the view turned +25 deg" in bb.get("reason_message")
+    (searched,) = bb.get("ipe_search")
+    assert searched["k"] == 1 and searched["yaw_deg"] == 0.0 and "fitness" in searched["failure"]
+    assert bb.get("dT_B") is None and bb.get("ipe_iterations") == []
+    assert w.events_of("ipe_search")[0]["next_yaw_deg"] == 25.0
+
+    assert tick_until_done(ipe) == Status.FAILURE                # k = 2: recognised, not yet within alpha
+    np.testing.assert_allclose(_fk_final(w), _turned(25.0) @ w.ctx.bundle.T_base_tcp_sampling, atol=1e-9)
+    (it,) = bb.get("ipe_iterations")
+    assert it["k"] == 2
+    np.testing.assert_allclose(bb.get("dT_B"), w.registration.dT_B_true, atol=1e-9)
+    assert tick_until_done(ipe) == Status.SUCCESS                # k = 3 from the estimate
+    assert [i["k"] for i in bb.get("ipe_iterations")] == [2, 3]
+    assert len(w.arm.accepted_moves) == 3
+
+
+def test_after_the_last_search_view_the_scene_is_not_recognised():
+    w = make_world(script=["not_converged"] * 3)
+    ipe = IPEIteration("ipe", w.ctx, PARAMS)
+    assert tick_until_done(ipe) == Status.FAILURE
+    assert tick_until_done(ipe) == Status.FAILURE
+    np.testing.assert_allclose(_fk_final(w), _turned(25.0) @ w.ctx.bundle.T_base_tcp_sampling, atol=1e-9)
+    assert tick_until_done(ipe) == Status.FAILURE
+    np.testing.assert_allclose(_fk_final(w), _turned(-25.0) @ w.ctx.bundle.T_base_tcp_sampling, atol=1e-9)
+    assert bb.get("last_failure")["reason"] == "IPE_REGISTRATION_FAILED"
+    assert "any search view: +0, +25, -25 deg" in bb.get("last_failure")["message"]
+    assert [s["yaw_deg"] for s in bb.get("ipe_search")] == [0.0, 25.0, -25.0]
+    assert [s["k"] for s in bb.get("ipe_search")] == [1, 2, 3]
+    assert bb.get("dT_B") is None
+
+
+def test_the_search_never_starts_once_the_scene_was_recognised():
+    w = make_world(script=["exact", "not_converged"])
+    ipe = IPEIteration("ipe", w.ctx, PARAMS)
+    assert tick_until_done(ipe) == Status.FAILURE and bb.get("reason") == "IPE_NOT_CONVERGED"
+    assert tick_until_done(ipe) == Status.FAILURE
+    assert bb.get("last_failure")["reason"] == "IPE_REGISTRATION_FAILED"
+    assert bb.get("ipe_search") == []
+
+
+@pytest.mark.parametrize("angles", [[0.0], [120.0], [25.0, -95.0]])
+def test_search_angles_are_checked(angles):
+    with pytest.raises(ValueError, match="search angles"):
+        IPEParams(search_yaw_deg=angles)
 
 
 def test_dead_camera_fails_before_moving():

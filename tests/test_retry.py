@@ -137,10 +137,29 @@ def test_ipe_not_converged_after_attempts_exhausted():
                                              ("not_converged", "IPE_REGISTRATION_FAILED")])
 def test_fatal_ipe_outcomes_end_the_retry_at_once(outcome, reason):
     w = make_world(script=[outcome])
-    retry = ReasonAwareRetry("retry", IPEIteration("ipe", w.ctx, IPEParams()), attempts=5)
+    retry = ReasonAwareRetry("retry", IPEIteration("ipe", w.ctx, IPEParams(search_yaw_deg=[])), attempts=5)
     assert tick_until_done(retry) == Status.FAILURE
     assert bb.get("reason") == reason
     assert len(w.registration.calls) == 1 and len(w.arm.accepted_moves) == 1
+
+
+def test_search_views_take_retry_attempts_and_the_last_one_is_fatal():
+    """Taught view and both search views unrecognised: 3 attempts of 5, then IPE_REGISTRATION_FAILED."""
+    w = make_world(script=["not_converged"] * 3)
+    retry = ReasonAwareRetry("retry", IPEIteration("ipe", w.ctx, IPEParams()), attempts=5)
+    assert tick_until_done(retry) == Status.FAILURE
+    assert bb.get("reason") == "IPE_REGISTRATION_FAILED"
+    assert "any search view" in bb.get("reason_message")
+    assert len(w.registration.calls) == 3 and len(w.arm.accepted_moves) == 3
+
+
+def test_a_search_view_that_recognises_the_scene_lets_ipe_converge_within_beta():
+    w = make_world(script=["not_converged"])
+    retry = ReasonAwareRetry("retry", IPEIteration("ipe", w.ctx, IPEParams()), attempts=5)
+    assert tick_until_done(retry) == Status.SUCCESS
+    assert bb.get("reason") is None                      # the retried search left no reason behind
+    assert [s["yaw_deg"] for s in bb.get("ipe_search")] == [0.0]
+    assert [i["k"] for i in bb.get("ipe_iterations")] == [2, 3]
 
 
 def test_unreachable_after_a_retry_is_the_reported_reason():

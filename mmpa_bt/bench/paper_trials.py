@@ -340,7 +340,10 @@ class SiteBench:
         iterations = _iteration_errors(run["ipe"]["iterations"], dT_B_true)
         ipe: dict[str, Any] = self._path_record(run)
         success = run["status"] == "success"
-        ipe.update({"success": success, "L": len(iterations), "converged": bool(run["ipe"]["converged"]),
+        search = list(run["ipe"].get("search", []))
+        # L counts every view IPE took, the search views that did not recognise the scene too
+        ipe.update({"success": success, "L": len(iterations) + len(search), "search": search,
+                    "converged": bool(run["ipe"]["converged"]),
                     "E_R": truth.get("E_R"), "E_t": truth.get("E_t"), "axis_error": truth.get("axis_error"),
                     "dT_B_est_xyzrpy": None if run["ipe"]["dT_B"] is None
                     else xyzrpy_from_T(np.asarray(run["ipe"]["dT_B"])).tolist(),
