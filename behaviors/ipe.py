@@ -19,6 +19,13 @@ did not converge), ``IPE_DEGENERATE`` (a result flagged ``degenerate``), ``TIMEO
 ``IPE_REGISTRATION_FAILED`` also for an estimate beyond ``params.max_base_offset`` (a base
 offset no parked ground vehicle has: the arm does not move on it),
 ``EXECUTION_FAULT`` (the move failed).
+
+Search: until an iteration recognises the scene (``dT_B`` still unset), a failed
+registration is not the end while ``params.search_yaw_deg`` has views left: the next run
+aims the camera at the taught sampling pose turned by the next angle about the arm base's
+z axis (a hypothesis of how far the base turned, not an estimate), and the view is recorded
+in ``ipe_search``; the failure is the retryable ``IPE_NOT_CONVERGED``. After the last view
+it is ``IPE_REGISTRATION_FAILED``. Iterations are numbered over all views.
 """
 
 from __future__ import annotations
@@ -30,12 +37,11 @@ from typing import Any
 
 import numpy as np
 from py_trees.common import Status
+from scipy.spatial.transform import Rotation
 
 from behaviors.context import RobotContext
 from behaviors.robot_behaviour import RobotBehaviour
 from drivers.clients import DriverError, MotionStatus
-from scipy.spatial.transform import Rotation
-
 from mmpa_bt.geometry import make_T, rotation_angle_deg, translation_norm, xyzrpy_from_T
 from mmpa_bt.reasons import Reason
 
