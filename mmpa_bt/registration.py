@@ -377,6 +377,7 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
         return out.T, (cfit if cfit is not None else fit)
 
     candidates: dict[str, tuple[np.ndarray, float]] = {}
+    fgr_source: dict[str, Any] = {}            # the source's FPFH, computed once for every FGR seed
     # 3. init ----------------------------------------------------------------------
     if T_init is not None:
         t0 = time.perf_counter()
@@ -405,7 +406,7 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
                 break
             if method.startswith("fgr"):
                 retry = int(method.split("#")[1]) if "#" in method else 0
-                T_g, note = _fgr_stage(src_cloud.points, ref, cfg, seed=cfg.seed + 1000 * retry)
+                T_g, note = _fgr_stage(src_cloud.points, ref, cfg, cfg.seed + 1000 * retry, fgr_source)
             else:
                 T_g, note = _image_stage(source, ref, cfg)
             global_notes.append(f"{method}: {note}")
@@ -467,7 +468,7 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
             tried = any(note.startswith(f"{name}:") for note in global_notes)
             if name in candidates or tried or (name == "image" and not image_ok):
                 continue
-            T_g, note = _fgr_stage(src_cloud.points, ref, cfg, seed=cfg.seed) if name == "fgr" else \
+            T_g, note = _fgr_stage(src_cloud.points, ref, cfg, cfg.seed, fgr_source) if name == "fgr" else \
                 _image_stage(source, ref, cfg)
             global_notes.append(f"{name}: {note}")
             if T_g is not None and (got := coarse_refine(T_g)) is not None:
@@ -483,7 +484,7 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
         retry = cfg.fgr_retries
         while chosen is None and retry < cfg.fgr_retries + cfg.corroboration_fgr_retries:
             retry += 1
-            T_g, note = _fgr_stage(src_cloud.points, ref, cfg, seed=cfg.seed + 1000 * retry)
+            T_g, note = _fgr_stage(src_cloud.points, ref, cfg, cfg.seed + 1000 * retry, fgr_source)
             global_notes.append(f"fgr#{retry}: {note}")
             if T_g is None or (got := coarse_refine(T_g)) is None:
                 continue
@@ -596,23 +597,32 @@ def geometric_planarity(lv: "Level") -> float:
     return float(np.linalg.eigvalsh(J.T @ J / len(J))[0])
 
 
-def _fgr_stage(src_points: np.ndarray, ref: "PreparedReference", cfg: RegistrationConfig, seed: int
-               ) -> tuple[np.ndarray | None, str]:
-    """FPFH of the source at the global voxel, FGR against the prepared target features."""
+def _fgr_stage(src_points: np.ndarray, ref: "PreparedReference", cfg: RegistrationConfig, seed: int,
+               source_features: dict[str, Any]) -> tuple[np.ndarray | None, str]:
+    """FPFH of the source at the global voxel, FGR against the prepared target features.
+
+    ``source_features``: a dict of this call of :func:`register`; the source's FPFH is
+    computed on the first run and reused by the runs with other seeds."""
     import open3d as o3d
 
     from mmpa_bt.registration_prepare import fpfh_of, level_from_points
 
     g_voxel = ref.global_level.voxel_m
-    src_g = level_from_points(src_points, None, g_voxel, cfg, normals=True, gradients=False)
-    if len(src_g) < cfg.min_points or len(ref.global_level) < cfg.min_points:
-        return None, f"too few points at {g_voxel * 1000:.1f} mm ({len(src_g)} source, {len(ref.global_level)} target)"
+    if not source_features:
+        src_g = level_from_points(src_points, None, g_voxel, cfg, normals=True, gradients=False)
+        source_features["count"] = len(src_g)
+        if len(src_g) >= cfg.min_points:
+            src_pc = o3d.geometry.PointCloud()
+            src_pc.points = o3d.utility.Vector3dVector(src_g.points)
+            src_pc.normals = o3d.utility.Vector3dVector(src_g.normals)
+            src_f = o3d.pipelines.registration.Feature()
+            src_f.data = fpfh_of(src_g, cfg)
+            source_features.update(cloud=src_pc, features=src_f)
+    n_src = source_features["count"]
+    if n_src < cfg.min_points or len(ref.global_level) < cfg.min_points:
+        return None, f"too few points at {g_voxel * 1000:.1f} mm ({n_src} source, {len(ref.global_level)} target)"
     tgt_pc, tgt_f = ref.o3d_global()
-    src_pc = o3d.geometry.PointCloud()
-    src_pc.points = o3d.utility.Vector3dVector(src_g.points)
-    src_pc.normals = o3d.utility.Vector3dVector(src_g.normals)
-    src_f = o3d.pipelines.registration.Feature()
-    src_f.data = fpfh_of(src_g, cfg)
+    src_pc, src_f = source_features["cloud"], source_features["features"]
     reg = o3d.pipelines.registration
     option = reg.FastGlobalRegistrationOption(
         use_absolute_scale=True, decrease_mu=True, maximum_correspondence_distance=cfg.fgr_distance_factor * g_voxel,
