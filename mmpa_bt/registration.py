@@ -448,10 +448,20 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
                 information = None
         return T, information
 
+    measured: dict[bytes, tuple[float, float, float, float | None, float]] = {}
+
+    def measure(T: np.ndarray) -> tuple[float, float, float, float | None, float]:
+        """(fitness, inlier rmse, target coverage, colour coverage, colour correlation) at ``T``."""
+        key = T.tobytes()
+        if key not in measured:
+            fit, rmse, _ = evaluate(src_levels[-1], ref.fine, T, dist(ref.fine))
+            measured[key] = (fit, rmse) + _target_coverage(src_levels[-1], ref.levels[score_i],
+                                                           dist(ref.levels[score_i]), T, colored, cfg.color_tolerance)
+        return measured[key]
+
     def overlap_of(T: np.ndarray) -> float:
-        fit = evaluate(src_levels[-1], ref.fine, T, dist(ref.fine))[0]
-        cov = _target_coverage(src_levels[-1], ref.levels[score_i], dist(ref.levels[score_i]), T, False, 0.0)[0]
-        return max(fit, cov)
+        m = measure(T)
+        return max(m[0], m[2])
 
     try:
         T, information = refine(method)
@@ -513,10 +523,8 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
 
     fine_s, fine_t = src_levels[-1], ref.fine
     fine_d = dist(fine_t)
-    fitness, rmse, _ = evaluate(fine_s, fine_t, T, fine_d)
     # coverage on the second level: the capped source is denser than its correspondence distance there
-    coverage, color_coverage, color_corr = _target_coverage(fine_s, ref.levels[score_i], dist(ref.levels[score_i]),
-                                                            T, colored, cfg.color_tolerance)
+    fitness, rmse, coverage, color_coverage, color_corr = measure(T)
     cons = analyse_constraints((src_levels[score_i], ref.levels[score_i], dist(ref.levels[score_i])),
                                (fine_s, fine_t, fine_d) if colored else None, T, cfg.color_information_weight,
                                cfg.degenerate_eigenvalue)
