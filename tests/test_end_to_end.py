@@ -68,8 +68,27 @@ def test_out_of_view_ends_in_a_named_ipe_failure(taught_task: Path, tmp_path: Pa
     report = _run(taught_task, tmp_path, seed=0, parking_error_xy_yaw=(0.0, 2.0, 0.0))
     assert report["status"] == "failure"
     assert report["reason"] == "IPE_REGISTRATION_FAILED"
+    assert "any search view: +0, +25, -25 deg" in report["reason_message"]
     assert "path" not in [m["purpose"] for m in report["motions"]]
     assert report["ipe"]["converged"] is False
+    # the taught view, then both search views; then the failure branch's stow
+    assert [s["yaw_deg"] for s in report["ipe"]["search"]] == [0.0, 25.0, -25.0]
+    assert [(m["purpose"], m.get("k")) for m in report["motions"]] == [("ipe", 1), ("ipe", 2), ("ipe", 3),
+                                                                       ("move_named", None)]
+    assert report["ipe"]["iterations"] == [] and report["ipe"]["dT_B"] is None
+
+
+def test_a_base_turned_40_deg_is_found_from_a_search_view(taught_task: Path, tmp_path: Path) -> None:
+    """The taught view sees too little of the scene; the view turned about the arm base
+    recognises it, and IPE converges from there as usual."""
+    report = _run(taught_task, tmp_path, seed=0, parking_error_xy_yaw=(0.05, 0.0, -40.0))
+    assert report["status"] == "success", report.get("reason_message")
+    search = report["ipe"]["search"]
+    assert search and search[0]["yaw_deg"] == 0.0 and "overlap" in search[0]["failure"]
+    iterations = report["ipe"]["iterations"]
+    assert [it["k"] for it in iterations] == list(range(len(search) + 1, len(search) + len(iterations) + 1))
+    assert report["truth"]["E_t"] < 0.003
+    assert report["truth"]["path_error_mm"]["max"] < 3.0
 
 
 def test_empty_camera_cloud_is_a_named_failure(taught_task: Path, tmp_path: Path, monkeypatch) -> None:
