@@ -291,9 +291,11 @@ def _describe_navigate(p: NodeParams) -> str:
 
 def _describe_ipe(p: NodeParams) -> str:
     assert isinstance(p, IPEParams)
+    search = "/".join(f"{a:+g}" for a in p.search_yaw_deg)
     return (
         f"alpha {p.alpha.translation_m * 1000:.1f} mm / {_fmt_num(p.alpha.rotation_deg)} deg, "
-        f"timeout {_fmt_num(p.timeout_s)} s"
+        + (f"search {search} deg, " if search else "")
+        + f"timeout {_fmt_num(p.timeout_s)} s"
     )
 
 

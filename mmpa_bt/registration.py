@@ -469,10 +469,11 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
         stages["icp"] = time.perf_counter() - t0
         return result(candidates[method][0], f"ICP failed from the {method.split('#')[0]} estimate: "
                                              f"{_open3d_message(exc)}")
+    confident = planar or overlap_of(T) >= cfg.confident_overlap
     stages["icp"] = time.perf_counter() - t0
 
     # 5b. corroboration: a partial view can fit the wrong place well -----------------
-    if overlap_of(T) < cfg.confident_overlap and not planar:
+    if not confident:
         t0 = time.perf_counter()
         for name in ("fgr", "image"):          # every independent method has its say
             tried = any(note.startswith(f"{name}:") for note in global_notes)

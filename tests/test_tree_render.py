@@ -25,7 +25,7 @@ def test_ascii_draws_every_node_with_its_key_parameters(spec: TaskSpec) -> None:
         '├── sequence  "open_valve"\n'
         "│   ├── navigate  timeout 120 s\n"
         "│   ├── retry  x5\n"
-        "│   │   └── ipe  alpha 2.0 mm / 0.5 deg, timeout 60 s\n"
+        "│   │   └── ipe  alpha 2.0 mm / 0.5 deg, search +25/-25 deg, timeout 60 s\n"
         "│   ├── adapt_path\n"
         "│   └── plan_and_execute  speed 0.5, timeout 300 s\n"
         '└── sequence  "recover"\n'
@@ -100,7 +100,7 @@ def test_dot_is_valid_and_has_every_node_and_edge(spec: TaskSpec) -> None:
         if node.params.name:
             assert label.split("\\n")[1] == node.params.name
     assert "retry\\nx5" in labels
-    assert "ipe\\nalpha 2.0 mm / 0.5 deg, timeout 60 s" in labels
+    assert "ipe\\nalpha 2.0 mm / 0.5 deg, search +25/-25 deg, timeout 60 s" in labels
     # children keep their order: edges of the root are n0->n1 (open_valve), n0->n7 (recover)
     assert [b for a, b in edges if a == "n0"] == ["n1", "n7"]
     assert "shape=octagon" in text and "shape=box" in text and "shape=hexagon" in text
