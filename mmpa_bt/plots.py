@@ -23,6 +23,12 @@ def plot_run(report: dict[str, Any], taught_T_map_tcp: np.ndarray | None, execut
     fig, axes = plt.subplots(1, 3 if have_paths else 1, figsize=(15 if have_paths else 5.5, 4.6), squeeze=False)
     ax = axes[0, 0]
     its = report.get("ipe", {}).get("iterations", [])
+    searched = report.get("ipe", {}).get("search", []) or []
+    for n, view in enumerate(searched):        # views from which the scene was not recognised
+        ax.axvspan(view["k"] - 0.4, view["k"] + 0.4, color="0.85", zorder=0,
+                   label="scene not recognised (search view)" if n == 0 else None)
+        ax.text(view["k"], 0.5, f"view {view['yaw_deg']:+g} deg:\nnot recognised", transform=ax.get_xaxis_transform(),
+                ha="center", va="center", rotation=90, fontsize=8, color="0.3")
     if its:
         k = [it["k"] for it in its]
         ax.semilogy(k, [max(it["translation_m"] * 1000, 1e-3) for it in its], "o-", label="camera offset (mm)")
@@ -31,10 +37,14 @@ def plot_run(report: dict[str, Any], taught_T_map_tcp: np.ndarray | None, execut
         if alpha:
             ax.axhline(alpha["translation_m"] * 1000, color="C0", ls=":", label="alpha (mm)")
             ax.axhline(alpha["rotation_deg"], color="C1", ls=":", label="alpha (deg)")
-        ax.set_xticks(k)
+        ax.set_xticks(sorted(k + [v["k"] for v in searched]))
         ax.legend()
     else:
-        ax.text(0.5, 0.5, "no IPE estimate", ha="center", va="center", transform=ax.transAxes)
+        if searched:
+            ax.set_xticks([v["k"] for v in searched])
+            ax.set_xlim(0.4, searched[-1]["k"] + 0.6)
+            ax.set_yticks([])
+        ax.text(0.5, 0.9, "no IPE estimate", ha="center", va="center", transform=ax.transAxes)
     ax.set_xlabel("IPE iteration k")
     ax.set_title(f"{report.get('task')}: {report.get('status')}" + (f" ({report['reason']})" if report.get("reason") else ""))
     ax.grid(True, which="both", alpha=0.3)
