@@ -486,11 +486,23 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
                 candidates[name] = got
         refined = {method: (T, information)}
         tolerance_m = cfg.agree_distance_factor * ref.fine.voxel_m
+        points = src_levels[-1].points
+
+        def refine_once(name: str) -> None:
+            """Refine ``name``, or reuse the refinement of a candidate that started where it starts."""
+            T_start = candidates[name][0]
+            same = next((n for n in refined if _rms_displacement(candidates[n][0], T_start, points) <= 0.1 * tolerance_m),
+                        None)
+            if same is not None:
+                refined[name] = refined[same]
+                return
+            with contextlib.suppress(RuntimeError):
+                refined[name] = refine(name)
+
         for name in candidates:
             if name not in refined:
-                with contextlib.suppress(RuntimeError):
-                    refined[name] = refine(name)
-        chosen, groups = _corroborated(refined, src_levels[-1].points, tolerance_m, overlap_of)
+                refine_once(name)
+        chosen, groups = _corroborated(refined, points, tolerance_m, overlap_of)
         # FGR samples its tuples at random: a hard view gets more draws before it is refused
         retry = cfg.fgr_retries
         while chosen is None and retry < cfg.fgr_retries + cfg.corroboration_fgr_retries:
@@ -500,9 +512,8 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
             if T_g is None or (got := coarse_refine(T_g)) is None:
                 continue
             candidates[f"fgr#{retry}"] = got
-            with contextlib.suppress(RuntimeError):
-                refined[f"fgr#{retry}"] = refine(f"fgr#{retry}")
-                chosen, groups = _corroborated(refined, src_levels[-1].points, tolerance_m, overlap_of)
+            refine_once(f"fgr#{retry}")
+            chosen, groups = _corroborated(refined, points, tolerance_m, overlap_of)
         extra["candidates"] = {k: float(v[1]) for k, v in candidates.items()}
         extra["candidate_transforms"] = {k: v[0] for k, v in candidates.items()}
         stages["icp"] += time.perf_counter() - t0
