@@ -436,9 +436,12 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
         for i in range(1, len(ref.levels)) if not flat_from_image else [len(ref.levels) - 1]:
             last = i == len(ref.levels) - 1
             use_color = colored and not flat_from_image and (not last or planar or cfg.fine_colored)
-            out = icp(src_levels[i], ref.levels[i], T, dist(ref.levels[i]), cfg.level_iterations[i], use_color,
-                      cfg.lambda_geometric, cfg.icp_tolerance if last else cfg.coarse_tolerance,
-                      weak_eigenvalue=cfg.flat_refine_eigenvalue if flat_from_image else None)
+            try:
+                out = icp(src_levels[i], ref.levels[i], T, dist(ref.levels[i]), cfg.level_iterations[i], use_color,
+                          cfg.lambda_geometric, cfg.icp_tolerance if last else cfg.coarse_tolerance,
+                          weak_eigenvalue=cfg.flat_refine_eigenvalue if flat_from_image else None)
+            except RuntimeError as exc:
+                raise RuntimeError(f"at voxel {ref.levels[i].voxel_m * 1000:.1f} mm: {_open3d_message(exc)}") from None
             T, information = out.T, out.information
         if information is None:        # a single level: the system at the coarse estimate
             try:
@@ -467,8 +470,7 @@ def register(source: Any, target: Any, init_T_target_source: np.ndarray | None =
         T, information = refine(method)
     except RuntimeError as exc:
         stages["icp"] = time.perf_counter() - t0
-        return result(candidates[method][0], f"ICP failed from the {method.split('#')[0]} estimate: "
-                                             f"{_open3d_message(exc)}")
+        return result(candidates[method][0], f"ICP failed {exc} (from the {method.split('#')[0]} estimate)")
     confident = planar or overlap_of(T) >= cfg.confident_overlap
     stages["icp"] = time.perf_counter() - t0
 

@@ -347,7 +347,7 @@ def test_icp_error_is_a_status(workbench, monkeypatch):
     monkeypatch.setattr(registration_icp, "icp", failing_fine_icp)
     result = register(source, target, config=RegistrationConfig(frame_stride=2))
     assert not result.converged
-    assert result.failure.startswith("ICP failed")
+    assert result.failure.startswith("ICP failed at voxel")
     assert "correspondences" in result.failure and "\x1b" not in result.failure
 
 
