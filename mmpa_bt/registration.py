@@ -110,8 +110,9 @@ class RegistrationConfig(BaseModel):
         0.2, ge=0, le=1,
         description="overlap below this -> failed; overlap is the larger of the source-side fitness and "
                     "the target coverage, so a wide view that contains the taught scene passes")
-    # measured on 60 Site 2' views turned 22-35 deg (rendered as in tests/test_registration_corroboration.py): wrong poses that
-    # fit a partial view reached an overlap of 0.36; right ones went down to 0.2
+    # measured on 60 Site 2' views turned 22-35 deg (rendered as in
+    # tests/test_registration_corroboration.py): wrong poses that fit a partial view reached an
+    # overlap of 0.36; right ones went down to 0.2
     confident_overlap: float = Field(
         0.5, ge=0, le=1,
         description="below this overlap one method's estimate is not enough: two independent methods "
