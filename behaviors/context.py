@@ -14,14 +14,14 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
-from drivers.clients import ArmClient, BaseClient, CameraClient
+from drivers.interfaces import ArmClient, BaseClient, CameraClient
 
 if TYPE_CHECKING:  # heavy or not-needed-at-import modules
-    from mmpa_bt.bundle import Bundle
+    from mmpa_bt.task.bundle import Bundle
     from mmpa_bt.kinematics import URKinematics
     from mmpa_bt.planning import JointLimits
-    from mmpa_bt.registration import RegistrationConfig, RegistrationResult
-    from mmpa_bt.registration_prepare import PreparedReference
+    from mmpa_bt.registration.pipeline import RegistrationConfig, RegistrationResult
+    from mmpa_bt.registration.prepare import PreparedReference
 
 #: ``register(source, target, init_T_target_source=None, config=None) -> RegistrationResult``
 RegisterFn = Callable[..., "RegistrationResult"]
@@ -33,7 +33,7 @@ EventSink = Callable[[dict], None]
 class RobotContext:
     """Shared, read-only inputs of the behaviours of one run.
 
-    ``register_fn`` defaults to :func:`mmpa_bt.registration.register` (imported when first
+    ``register_fn`` defaults to :func:`mmpa_bt.registration.pipeline.register` (imported when first
     used, so building a tree does not load open3d); tests inject a fake.
     ``prepared_reference``: the taught reference prepared for registration once per run
     (built by :meth:`registration_target` on first use, from the bundle's cache when valid).
@@ -64,7 +64,7 @@ class RobotContext:
         """Register ``source`` (current capture, camera k) against ``target`` (reference, camera 0)."""
         fn = self.register_fn
         if fn is None:
-            from mmpa_bt.registration import register as fn
+            from mmpa_bt.registration.pipeline import register as fn
         return fn(source=source, target=target, init_T_target_source=init_T_target_source, config=config)
 
     def registration_target(self) -> Any:
@@ -73,7 +73,7 @@ class RobotContext:
         if self.register_fn is not None:
             return self.bundle.reference
         if self.prepared_reference is None:
-            from mmpa_bt.registration_cache import prepared_reference_for
+            from mmpa_bt.task.bundle_cache import prepared_reference_for
 
             self.prepared_reference = prepared_reference_for(self.bundle, self.registration_config)
         return self.prepared_reference

@@ -41,7 +41,7 @@ from scipy.spatial.transform import Rotation
 
 from behaviors.context import RobotContext
 from behaviors.robot_behaviour import RobotBehaviour
-from drivers.clients import DriverError, MotionStatus
+from drivers.interfaces import DriverError, MotionStatus
 from mmpa_bt.geometry import make_T, rotation_angle_deg, translation_norm, xyzrpy_from_T
 from mmpa_bt.reasons import Reason
 
@@ -190,7 +190,7 @@ class IPEIteration(RobotBehaviour):
         try:
             target = self.ctx.registration_target()
         except ValueError as exc:                    # a taught reference that cannot be prepared
-            from mmpa_bt.registration import RegistrationResult
+            from mmpa_bt.registration.pipeline import RegistrationResult
 
             return _Capture(valid, RegistrationResult(T_target_source=None, fitness=0.0, inlier_rmse=0.0,
                                                       converged=False, failure=f"taught reference unusable: {exc}",

@@ -8,7 +8,7 @@ from py_trees.common import Status
 
 from behaviors.context import RobotContext
 from behaviors.robot_behaviour import RobotBehaviour, _describe_error, log, reason_for_code
-from drivers.clients import DriverError, MotionState
+from drivers.interfaces import DriverError, MotionState
 from mmpa_bt.geometry import xyzrpy_from_T
 from mmpa_bt.reasons import Reason
 

@@ -23,7 +23,7 @@ from py_trees.common import Status
 
 from behaviors import blackboard
 from behaviors.context import RobotContext
-from drivers.clients import DriverError, MotionState, MotionStatus
+from drivers.interfaces import DriverError, MotionState, MotionStatus
 from mmpa_bt.reasons import Reason
 
 log = logging.getLogger("mmpa.behaviors")

@@ -14,7 +14,7 @@ from py_trees.common import Status
 from behaviors import blackboard
 from behaviors.context import RobotContext
 from behaviors.robot_behaviour import RobotBehaviour
-from drivers.clients import DriverError, MotionStatus
+from drivers.interfaces import DriverError, MotionStatus
 from mmpa_bt.reasons import Reason
 
 #: joint distance (rad, max-abs) below which the arm is already at the named pose

@@ -6,14 +6,15 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+from tests.paths import REPO
+
 EXAMPLE_TASK = REPO / "tasks" / "open_valve.yaml"
 
 
 @pytest.fixture
 def configs():
     """Loopback zenoh configs on a free port: (server listens, client connects)."""
-    from drivers.bus import loopback_pair
+    from drivers.bus.session import loopback_pair
 
     return loopback_pair()
 
@@ -21,7 +22,7 @@ def configs():
 @pytest.fixture
 def sessions(configs):
     """Two connected zenoh sessions (server, client), closed after the test."""
-    from drivers.bus import open_session, wait_connected
+    from drivers.bus.session import open_session, wait_connected
 
     server_cfg, client_cfg = configs
     with open_session(server_cfg) as server, open_session(client_cfg) as client:
@@ -32,10 +33,10 @@ def sessions(configs):
 @pytest.fixture(scope="session")
 def taught_task(tmp_path_factory) -> Path:
     """Teach the scripted valve demonstration over loopback zenoh; returns the task file."""
-    from mmpa_bt.connection import SimOptions, connect_robot
-    from mmpa_bt.progress import ProgressPrinter
+    from mmpa_bt.app.connection import SimOptions, connect_robot
+    from mmpa_bt.app.progress import ProgressPrinter
+    from mmpa_bt.app.teach import teach_scripted
     from mmpa_bt.robot_config import load_robot_config
-    from mmpa_bt.teach import teach_scripted
 
     out = tmp_path_factory.mktemp("taught")
     cfg = load_robot_config()

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from drivers.clients import DriverError, MotionState, MotionStatus
+from drivers.interfaces import DriverError, MotionState, MotionStatus
 from drivers.nav2.config import Nav2Config
 from drivers.nav2.messages import (
     CANCEL_ERROR_GOAL_TERMINATED,
@@ -126,7 +126,7 @@ class Nav2Base:
             else:
                 self._subs.append(session.declare_subscriber(self.keys["tf"], self._on_tf))
             if self.config.liveliness_key:
-                from drivers.bus import LivelinessWatcher
+                from drivers.bus.session import LivelinessWatcher
                 self._watch = LivelinessWatcher(session, self.config.liveliness_key)
             if self.config.pose_query_on_start and self.config.pose_source == "amcl_pose":
                 self._query_initial_pose()

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.clients import DriverError
+from drivers.interfaces import DriverError
 from drivers.realsense.config import RealSenseConfig
 from mmpa_bt.rgbd import Intrinsics, RGBDFrame
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from drivers.clients import ArmState, DriverError, MotionStatus
+from drivers.interfaces import ArmState, DriverError, MotionStatus
 from drivers.sim.world import SimWorld
 
 __all__ = ["SimArm"]

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from drivers.clients import DriverError, MotionStatus
+from drivers.interfaces import DriverError, MotionStatus
 from drivers.sim.world import SimWorld
 from mmpa_bt.geometry import is_rigid
 

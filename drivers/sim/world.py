@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from drivers.clients import MotionState
+from drivers.interfaces import MotionState
 from drivers.sim.arm_model import TrueArmKinematics
 from drivers.sim.config import WorldConfig
 from drivers.sim.terrain import settle_on_terrain

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from drivers.clients import DriverError
+from drivers.interfaces import DriverError
 from drivers.ur.config import WorkspaceBox
 from mmpa_bt.kinematics import URKinematics
 

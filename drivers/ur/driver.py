@@ -1,4 +1,4 @@
-"""The UR arm driver: ``TeachableArmClient`` (drivers.clients) on ur_rtde.
+"""The UR arm driver: ``TeachableArmClient`` (drivers.interfaces) on ur_rtde.
 
 Frames and units: joints rad, ``T_base_tcp`` 4x4 in the UR controller's base frame with
 tcp = the tool flange (the driver sets the controller's TCP offset to zero at connect, so
@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.clients import ArmState, DriverError, MotionState, MotionStatus
+from drivers.interfaces import ArmState, DriverError, MotionState, MotionStatus
 from drivers.ur import checks
 from drivers.ur.config import URConfig, ur_config_from_robot_config
 from drivers.ur.poses import T_from_ur_pose, ur_pose_from_T

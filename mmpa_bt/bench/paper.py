@@ -149,7 +149,7 @@ def _use_color(world_cfg) -> bool:
 
 def registration_config_for(use_color: bool, seed: int):
     """Registration settings of a run: the defaults, seeded; colourless (ICP) for scenes A.0 / B.0."""
-    from mmpa_bt.registration import RegistrationConfig
+    from mmpa_bt.registration.pipeline import RegistrationConfig
 
     return RegistrationConfig(seed=int(seed), colored=bool(use_color))
 
@@ -204,7 +204,7 @@ def run_paper(sites: list[str], trials: int | None, seed: int, ablation: str | N
         plot_tip_positions,
         write_tables,
     )
-    from mmpa_bt.runner import write_json_atomic
+    from mmpa_bt.app.runner import write_json_atomic
 
     paper = load_paper() if paper is None else paper
     advance = advance or (lambda _msg: None)
@@ -401,10 +401,10 @@ def run_cli(site: str, trials: int | None, seed: int, ablation: str | None, out:
         TimeRemainingColumn,
     )
 
-    from drivers.clients import DriverError
+    from drivers.interfaces import DriverError
     from mmpa_bt.bench.paper_report import load_paper
-    from mmpa_bt.connection import ConnectionError_
-    from mmpa_bt.teach import TeachError
+    from mmpa_bt.app.connection import ConnectionError_
+    from mmpa_bt.app.teach import TeachError
 
     console = Console(highlight=False)
     try:

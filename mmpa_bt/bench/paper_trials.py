@@ -174,11 +174,11 @@ class SiteBench:
 
     # ------------------------------------------------------------------ lifecycle
     def __enter__(self) -> Self:
-        from mmpa_bt.bundle import load_bundle
-        from mmpa_bt.connection import SimOptions, connect_robot
-        from mmpa_bt.progress import ProgressPrinter
+        from mmpa_bt.task.bundle import load_bundle
+        from mmpa_bt.app.connection import SimOptions, connect_robot
+        from mmpa_bt.app.progress import ProgressPrinter
         from mmpa_bt.robot_config import load_robot_config
-        from mmpa_bt.teach import teach_scripted
+        from mmpa_bt.app.teach import teach_scripted
 
         self.cfg = self.robot_config or load_robot_config()
         stack = contextlib.ExitStack()
@@ -226,7 +226,7 @@ class SiteBench:
         return path
 
     def _spec(self, path: Path):
-        from mmpa_bt.taskfile import load_task
+        from mmpa_bt.task.taskfile import load_task
 
         return load_task(path, named_poses=set(self.cfg.named_poses))
 
@@ -247,15 +247,15 @@ class SiteBench:
         from behaviors.context import RobotContext
         from mmpa_bt.kinematics import kinematics_for
         from mmpa_bt.planning import JointLimits
-        from mmpa_bt.progress import ProgressPrinter
-        from mmpa_bt.runner import (
+        from mmpa_bt.app.progress import ProgressPrinter
+        from mmpa_bt.app.runner import (
             RunOptions,
             _bb_get,
             ipe_section,
             tick_until_done,
             truth_section,
         )
-        from mmpa_bt.tree import build_tree
+        from mmpa_bt.app.tree import build_tree
 
         spec = self._spec(task_file)
         init_blackboard()

@@ -6,7 +6,7 @@ alignment at one voxel size, then coloured ICP (point-to-plane when a cloud has 
 three scales, coarse to fine, with 50, 30 and 14 iterations, correspondence distance equal to
 each scale's voxel (the tutorial's ``radius``). The finest voxel is given by the caller (the
 benchmark passes the one ``ours`` uses), the coarser ones are 4x and 2x it.
-Frames as :func:`mmpa_bt.registration.register`: ``p_target = T_target_source @ p_source``.
+Frames as :func:`mmpa_bt.registration.pipeline.register`: ``p_target = T_target_source @ p_source``.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """``mmpa bench registration``: ``ours`` against ``reference`` on the same pairs, alternating.
 
-``ours`` is :func:`mmpa_bt.registration.register` as IPE uses it: the taught reference is
-prepared once (:func:`~mmpa_bt.registration.prepare_reference`, its cost reported apart as
+``ours`` is :func:`mmpa_bt.registration.pipeline.register` as IPE uses it: the taught reference is
+prepared once (:func:`~mmpa_bt.registration.pipeline.prepare_reference`, its cost reported apart as
 ``prepare_s``) and, in the ``sim`` suite, the IPE guess ``init_T_target_source = I`` is given
 (the camera was sent where it saw the scene at teaching). ``reference`` is the paper's
 pipeline done the straightforward way (:mod:`mmpa_bt.bench.reg_reference`): both clouds
@@ -99,7 +99,7 @@ def sim_pairs(settings: BenchSettings) -> Suite:
     T_map_mobile_taught = world.T_map_mobile()
     target = camera.capture()
     T_map_cam0_true = world.T_map_camera()
-    reference = frame_to_cloud(target).voxel_down_sample(0.003)     # as mmpa_bt.teach stores it
+    reference = frame_to_cloud(target).voxel_down_sample(0.003)     # as mmpa_bt.app.teach stores it
     rng = np.random.default_rng(settings.seed)
     errors: list[tuple[str, np.ndarray]] = []
     for site in ("site1", "site2", "site2p"):
@@ -173,7 +173,7 @@ def _summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 def _run_suite(suite: Suite, progress: Callable[[str], None]) -> dict[str, Any]:
     from mmpa_bt.bench.reg_reference import register_reference
-    from mmpa_bt.registration import RegistrationConfig, prepare_reference, register
+    from mmpa_bt.registration.pipeline import RegistrationConfig, prepare_reference, register
 
     cfg = RegistrationConfig()
     prepared, prepare_s = {}, {}
@@ -232,7 +232,7 @@ def _mm(v: float | None) -> str:
 
 def _tables(results: dict[str, Any]) -> str:
     lines = ["# Registration benchmark", "",
-             "`ours` = mmpa_bt.registration.register with a prepared reference; `reference` = FPFH + FGR and "
+             "`ours` = mmpa_bt.registration.pipeline.register with a prepared reference; `reference` = FPFH + FGR and "
              "3-scale coloured ICP (50/30/14 iterations), both clouds prepared on every call, finest voxel = ours.", ""]
     for suite, res in results.items():
         if not isinstance(res, dict) or "ours" not in res:

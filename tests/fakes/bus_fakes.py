@@ -1,6 +1,6 @@
 """Small in-memory drivers for the bus tests (tests/test_serve.py).
 
-They implement the Protocols of drivers.clients with just enough behaviour to check what
+They implement the Protocols of drivers.interfaces with just enough behaviour to check what
 crosses the bus: timed motions that can be stopped, navigations that can be cancelled,
 deterministic camera frames, and injectable failures (``fail_next``: raised once by the
 next call of any method). Time comes from ``clock`` (a callable returning seconds) so a
@@ -16,7 +16,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from drivers.clients import ArmState, DriverError, MotionState, MotionStatus
+from drivers.interfaces import ArmState, DriverError, MotionState, MotionStatus
 from mmpa_bt.geometry import T_from_xyzrpy
 from mmpa_bt.rgbd import Intrinsics, RGBDFrame
 from tests.fakes.clock import ManualClock  # noqa: F401  (re-exported for the bus tests)

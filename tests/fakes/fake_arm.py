@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from drivers.clients import ArmState, DriverError, MotionState, MotionStatus
+from drivers.interfaces import ArmState, DriverError, MotionState, MotionStatus
 
 HOME_Q = np.array([0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0])
 

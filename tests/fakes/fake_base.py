@@ -6,7 +6,7 @@ import itertools
 
 import numpy as np
 
-from drivers.clients import DriverError, MotionState, MotionStatus
+from drivers.interfaces import DriverError, MotionState, MotionStatus
 
 
 class FakeBase:

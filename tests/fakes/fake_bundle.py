@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mmpa_bt.bundle import Bundle
+from mmpa_bt.task.bundle import Bundle
 from mmpa_bt.geometry import inv_T, make_T
 from mmpa_bt.path import TaughtPath
 from mmpa_bt.rgbd import Intrinsics

@@ -6,7 +6,7 @@ import threading
 
 import numpy as np
 
-from drivers.clients import DriverError
+from drivers.interfaces import DriverError
 from mmpa_bt.rgbd import Intrinsics, RGBDFrame
 
 SMALL_INTRINSICS = Intrinsics(fx=10.0, fy=10.0, cx=3.5, cy=2.5, width=8, height=6)

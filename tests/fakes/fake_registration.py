@@ -16,7 +16,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from mmpa_bt.geometry import inv_T
-from mmpa_bt.registration import RegistrationResult
+from mmpa_bt.registration.pipeline import RegistrationResult
 
 
 @dataclass
@@ -27,7 +27,7 @@ class FakeRegistrationResult(RegistrationResult):
 
 
 class ScriptedRegistration:
-    """Callable like ``mmpa_bt.registration.register``; records every call in ``calls``."""
+    """Callable like ``mmpa_bt.registration.pipeline.register``; records every call in ``calls``."""
 
     def __init__(self, arm: Any, kinematics: Any, dT_B_true: np.ndarray, T_base_tcp_sampling: np.ndarray,
                  T_tcp_camera_true: np.ndarray, script: Sequence[Any] = (), default: Any = "exact",

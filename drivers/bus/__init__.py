@@ -1,0 +1,1 @@
+"""The zenoh bus: sessions, messages and codecs, request/reply, liveliness, clients, serving."""

@@ -1,0 +1,200 @@
+"""Zenoh clients: the Protocols of :mod:`drivers.interfaces`, reached over the bus
+(:mod:`drivers.bus.serve` on the far side)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from drivers.bus import messages, session as bus
+from drivers.interfaces import ArmState, DriverError, MotionStatus
+from mmpa_bt.path import TaughtPath
+from mmpa_bt.rgbd import RGBDFrame
+
+
+class _ZenohDriverClient:
+    """Common part: requests to ``mmpa/<robot>/<driver>/<method>`` guarded by the driver's
+    liveliness token. Not alive -> ``DriverError("DRIVER_LOST")``; a TIMEOUT while the
+    token disappeared is reported as DRIVER_LOST too."""
+
+    driver: str = ""
+
+    def __init__(self, session, robot_id: str, timeout_s: float = 5.0):
+        self._session = session
+        self.robot_id = robot_id
+        self.timeout_s = float(timeout_s)
+        self.alive_key = messages.alive_key(robot_id, self.driver)
+        self._watcher = bus.LivelinessWatcher(session, self.alive_key)
+
+    def is_alive(self) -> bool:
+        return self._watcher.alive
+
+    def wait_alive(self, timeout_s: float) -> bool:
+        """Block until the driver's token is present (True) or ``timeout_s`` passes."""
+        return self._watcher.wait_alive(timeout_s)
+
+    def _key(self, method: str) -> str:
+        return messages.key(self.robot_id, self.driver, method)
+
+    def _lost(self) -> DriverError:
+        return DriverError("DRIVER_LOST", f"{self.driver} driver of robot {self.robot_id!r} is not "
+                                          f"alive (no liveliness token at {self.alive_key})")
+
+    def _call(self, method: str, fields: dict | None = None, binary: bool = False):
+        if not self._watcher.alive:
+            raise self._lost()
+        call = bus.request_bytes if binary else bus.request
+        try:
+            return call(self._session, self._key(method), fields, self.timeout_s)
+        except DriverError as exc:
+            if exc.code == "TIMEOUT" and not self._watcher.alive:
+                raise self._lost() from exc
+            raise
+
+    def _decode(self, fn, reply):
+        """Decode reply fields; a malformed reply raises DriverError("BAD_REPLY")."""
+        try:
+            return fn(reply)
+        except messages.ProtocolError as exc:
+            raise DriverError("BAD_REPLY", f"{self.driver} reply: {exc}") from None
+
+    def close(self) -> None:
+        """Stop watching the driver's token (the session stays open)."""
+        self._watcher.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class ZenohArmClient(_ZenohDriverClient):
+    """``TeachableArmClient`` over the bus (the teaching methods raise
+    ``DriverError("NOT_SUPPORTED")`` when the served arm lacks them)."""
+
+    driver = "arm"
+
+    def get_state(self) -> ArmState:
+        return self._decode(messages.arm_state_from_msg, self._call("state"))
+
+    def move_joints(self, q_waypoints: np.ndarray, t_s: np.ndarray) -> str:
+        try:
+            fields = messages.move_joints_request(q_waypoints, t_s)
+        except messages.ProtocolError as exc:
+            raise DriverError("BAD_REQUEST", f"move_joints: {exc}") from None
+        reply = self._call("move_joints", fields)
+        return self._decode(lambda r: messages.get_str(r, "motion_id"), reply)
+
+    def motion_status(self, motion_id: str) -> MotionStatus:
+        reply = self._call("motion_status", {"motion_id": motion_id})
+        return self._decode(lambda r: messages.motion_status_from_msg(r.get("status")), reply)
+
+    def stop(self) -> None:
+        self._call("stop")
+
+    def _request(self, method: str, make, *args):
+        try:
+            return make(*args)
+        except messages.ProtocolError as exc:
+            raise DriverError("BAD_REQUEST", f"{method}: {exc}") from None
+
+    def ik(self, T_base_tcp: np.ndarray, q_seed: np.ndarray) -> np.ndarray | None:
+        fields = self._request("ik", messages.ik_request, T_base_tcp, q_seed)
+        return self._decode(messages.ik_from_reply, self._call("ik", fields))
+
+    def move_linear(self, T_base_tcp_waypoints: np.ndarray, speed: float, acc: float, blend: float) -> str:
+        fields = self._request("move_linear", messages.move_linear_request, T_base_tcp_waypoints,
+                               speed, acc, blend)
+        reply = self._call("move_linear", fields)
+        return self._decode(lambda r: messages.get_str(r, "motion_id"), reply)
+
+    def set_freedrive(self, on: bool) -> None:
+        if not isinstance(on, bool):
+            raise DriverError("BAD_REQUEST", f"set_freedrive: on must be true or false, got {on!r}")
+        self._call("set_freedrive", {"on": on})
+
+    def start_recording(self, rate_hz: float | None = None) -> None:
+        fields = self._request("start_recording", messages.start_recording_request, rate_hz)
+        self._call("start_recording", fields)
+
+    def stop_recording(self) -> TaughtPath:
+        return self._decode(messages.taught_path_from_msg, self._call("stop_recording"))
+
+
+class ZenohCameraClient(_ZenohDriverClient):
+    """``CameraClient`` over the bus (binary RGB-D frame, drivers.bus.messages.encode_rgbd)."""
+
+    driver = "camera"
+
+    def capture(self) -> RGBDFrame:
+        data = self._call("capture", binary=True)
+        try:
+            return messages.decode_rgbd(data)
+        except ValueError as exc:
+            raise DriverError("BAD_REPLY", f"camera capture: {exc}") from None
+
+
+class ZenohBaseClient(_ZenohDriverClient):
+    """``BaseClient`` over the bus."""
+
+    driver = "base"
+
+    def navigate(self, T_map_mobile: np.ndarray) -> str:
+        try:
+            fields = messages.navigate_request(T_map_mobile)
+        except messages.ProtocolError as exc:
+            raise DriverError("BAD_REQUEST", f"navigate: {exc}") from None
+        reply = self._call("navigate", fields)
+        return self._decode(lambda r: messages.get_str(r, "nav_id"), reply)
+
+    def navigation_status(self, nav_id: str) -> MotionStatus:
+        reply = self._call("navigation_status", {"nav_id": nav_id})
+        return self._decode(lambda r: messages.motion_status_from_msg(r.get("status")), reply)
+
+    def cancel(self, nav_id: str) -> None:
+        self._call("cancel", {"nav_id": nav_id})
+
+    def get_pose(self) -> np.ndarray:
+        return self._decode(messages.pose_from_msg, self._call("pose"))
+
+
+@dataclass
+class Clients:
+    """The zenoh clients of one robot; ``close()`` stops their liveliness watches."""
+
+    arm: ZenohArmClient
+    camera: ZenohCameraClient
+    base: ZenohBaseClient
+
+    def all_alive(self) -> bool:
+        return self.arm.is_alive() and self.camera.is_alive() and self.base.is_alive()
+
+    def wait_alive(self, timeout_s: float) -> list[str]:
+        """Wait (shared deadline) for every driver's token; returns the drivers still missing."""
+        deadline = time.monotonic() + timeout_s
+        missing = []
+        for c in (self.arm, self.camera, self.base):
+            if not c.wait_alive(max(0.0, deadline - time.monotonic())):
+                missing.append(c.driver)
+        return missing
+
+    def close(self) -> None:
+        for c in (self.arm, self.camera, self.base):
+            c.close()
+
+    def __enter__(self) -> Clients:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def connect_clients(session, robot_id: str, timeout_s: float = 5.0) -> Clients:
+    """Zenoh clients for the arm, camera and base of ``robot_id`` (request timeout
+    ``timeout_s``). They do not wait for the drivers: see ``Clients.wait_alive``."""
+    return Clients(arm=ZenohArmClient(session, robot_id, timeout_s),
+                   camera=ZenohCameraClient(session, robot_id, timeout_s),
+                   base=ZenohBaseClient(session, robot_id, timeout_s))

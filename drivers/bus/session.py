@@ -1,0 +1,393 @@
+"""Zenoh sessions with safe defaults, request/reply with timeouts, liveliness.
+
+Defaults (DESIGN.md §7): peer mode, multicast and gossip scouting OFF, and no listener
+unless one is named: a session only talks to the endpoints written in its
+:class:`BusConfig` (or its zenoh json5 file). The documented two-process default is
+``configs/zenoh/loopback.json5`` (driver side: listen on ``tcp/127.0.0.1:7447``) and
+``configs/zenoh/loopback-connect.json5`` (runner side: connect to it).
+
+Request/reply: :func:`request` sends a JSON request (``drivers.bus.messages``) to a queryable
+and returns the success reply's fields; an error reply raises
+``DriverError(code, message)`` and no reply within ``timeout_s`` raises
+``DriverError("TIMEOUT", ...)``. :func:`request_bytes` is the same for binary replies
+(camera capture).
+
+Liveliness: :class:`AliveToken` declares a token, :class:`LivelinessWatcher` tracks
+whether a token matching a key is present, :class:`RunnerPresence` is the runner's token.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Literal
+
+import zenoh
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from drivers.bus import messages as protocol
+from drivers.interfaces import DriverError
+
+log = logging.getLogger(__name__)
+
+_ENDPOINT_RE = re.compile(r"^[a-z][a-z0-9\-]*/\S+$")
+
+
+class BusError(RuntimeError):
+    """The zenoh session could not be opened (e.g. the listen port is taken)."""
+
+
+class BusConfig(BaseModel):
+    """How to open a zenoh session.
+
+    ``listen`` / ``connect``: zenoh endpoints such as ``tcp/127.0.0.1:7447``. ``None``
+    means "as in ``config_file``"; without a file (or when the file sets none) the
+    session listens nowhere and connects nowhere. Scouting flags always apply on top of
+    the file, so a file cannot switch multicast or gossip scouting on by omission.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    mode: Literal["peer", "client", "router"] | None = None   # None: the file's, else peer
+    listen: list[str] | None = None
+    connect: list[str] | None = None
+    multicast_scouting: bool = False
+    gossip_scouting: bool = False
+    #: How long ``open`` waits for the first connections (zenoh ``scouting/delay``,
+    #: default 500 ms); 0 returns at once (then use :func:`wait_connected`).
+    scouting_delay_ms: int | None = Field(default=None, ge=0)
+    config_file: Path | None = None
+
+    @field_validator("listen", "connect")
+    @classmethod
+    def _endpoints(cls, v: list[str] | None) -> list[str] | None:
+        for ep in v or []:
+            if not _ENDPOINT_RE.match(ep):
+                raise ValueError(f"endpoint {ep!r}: expected <protocol>/<address>, e.g. tcp/127.0.0.1:7447")
+        return v
+
+    @classmethod
+    def from_file(cls, path: str | Path, **overrides: Any) -> "BusConfig":
+        """A config that loads a zenoh json5 file (overrides as keyword fields)."""
+        p = Path(path)
+        if not p.is_file():
+            raise ValueError(f"zenoh config {p}: no such file")
+        return cls(config_file=p, **overrides)
+
+    def to_zenoh(self) -> zenoh.Config:
+        """The ``zenoh.Config``; raises ValueError naming the problem."""
+        try:
+            if self.config_file is not None:
+                cfg = zenoh.Config.from_file(str(self.config_file))
+            else:
+                cfg = zenoh.Config()
+            if self.mode is not None or self.config_file is None:
+                cfg.insert_json5("mode", _json(self.mode or "peer"))
+            if self.listen is not None:
+                cfg.insert_json5("listen/endpoints", _json(self.listen))
+            elif not isinstance(_get_json(cfg, "listen/endpoints"), list):
+                # zenoh's own default listens on every interface: never by accident
+                cfg.insert_json5("listen/endpoints", "[]")
+            if self.connect is not None:
+                cfg.insert_json5("connect/endpoints", _json(self.connect))
+            cfg.insert_json5("scouting/multicast/enabled", _json(self.multicast_scouting))
+            cfg.insert_json5("scouting/gossip/enabled", _json(self.gossip_scouting))
+            if self.scouting_delay_ms is not None:
+                cfg.insert_json5("scouting/delay", _json(self.scouting_delay_ms))
+        except zenoh.ZError as exc:
+            where = f" ({self.config_file})" if self.config_file else ""
+            raise ValueError(f"zenoh config{where}: {exc}") from None
+        return cfg
+
+
+def _json(v: Any) -> str:
+    return json.dumps(v)
+
+
+def _get_json(cfg: zenoh.Config, key: str) -> Any:
+    return json.loads(cfg.get_json(key))
+
+
+def free_tcp_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago (bind to port 0, release)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def loopback_pair(port: int | None = None) -> tuple[BusConfig, BusConfig]:
+    """``(server_cfg, client_cfg)``: the server listens on ``tcp/127.0.0.1:<port>``
+    (a free port by default), the client connects to it and listens nowhere. Opening
+    does not wait for the connection (``scouting_delay_ms=0``): call
+    :func:`wait_connected`, or wait for the drivers' liveliness tokens."""
+    port = free_tcp_port() if port is None else port
+    endpoint = f"tcp/127.0.0.1:{port}"
+    return (BusConfig(mode="peer", listen=[endpoint], connect=[], scouting_delay_ms=0),
+            BusConfig(mode="peer", listen=[], connect=[endpoint], scouting_delay_ms=0))
+
+
+def open_raw(cfg: BusConfig | None = None) -> zenoh.Session:
+    """Open a session (the caller closes it). ``None``: an isolated peer session."""
+    zcfg = (cfg or BusConfig()).to_zenoh()
+    try:
+        return zenoh.open(zcfg)
+    except zenoh.ZError as exc:
+        raise BusError(f"cannot open zenoh session: {exc}") from None
+
+
+@contextmanager
+def open_session(cfg: BusConfig | None = None) -> Iterator[zenoh.Session]:
+    """A zenoh session that is always closed on exit."""
+    session = open_raw(cfg)
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+def wait_connected(session: zenoh.Session, timeout_s: float) -> bool:
+    """Poll until the session has at least one peer or router, at most ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        info = session.info
+        if info.peers_zid() or info.routers_zid():
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.005)
+
+
+@contextmanager
+def open_loopback_pair(connect_timeout_s: float = 10.0) -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
+    """``(server_session, client_session)`` on a free loopback port, connected; both
+    closed on exit. Raises BusError when they do not connect within the timeout."""
+    server_cfg, client_cfg = loopback_pair()
+    with open_session(server_cfg) as server, open_session(client_cfg) as client:
+        if not wait_connected(client, connect_timeout_s):
+            raise BusError(f"loopback sessions did not connect within {connect_timeout_s} s")
+        yield server, client
+
+
+# ----------------------------------------------------------------- request/reply
+
+def _check_timeout(timeout_s: float) -> float:
+    t = float(timeout_s)
+    if not (t > 0 and t < float("inf")):
+        raise ValueError(f"timeout_s must be a positive finite number, got {timeout_s!r}")
+    return t
+
+
+def _error_from_reply_err(key_expr: str, err: Any) -> DriverError:
+    data = err.payload.to_bytes()
+    try:
+        protocol.decode_reply(data)
+    except DriverError as exc:
+        if exc.code != protocol.BAD_REPLY:
+            return exc
+    text = data.decode("utf-8", errors="replace")
+    if text == "Timeout":   # zenoh's own error reply when the query timed out
+        return DriverError(protocol.TIMEOUT, f"no reply from {key_expr} in time")
+    return DriverError(protocol.DRIVER_ERROR, f"{key_expr}: {text}")
+
+
+def query(session: zenoh.Session, key_expr: str, payload: bytes, timeout_s: float) -> bytes:
+    """Send one query and return the payload of the first success reply.
+
+    Raises ``DriverError(code, message)`` for an error reply, ``DriverError("TIMEOUT")``
+    when no queryable replied within ``timeout_s`` (or none answers the key at all), and
+    ``DriverError("DRIVER_LOST")`` when the session is closed.
+    """
+    timeout_s = _check_timeout(timeout_s)
+    t0 = time.monotonic()
+    try:
+        replies = session.get(key_expr, payload=payload, timeout=timeout_s,
+                              consolidation=zenoh.ConsolidationMode.NONE,
+                              encoding=zenoh.Encoding.APPLICATION_JSON)
+        for reply in replies:
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+            raise _error_from_reply_err(key_expr, reply.err)
+    except zenoh.ZError as exc:
+        raise DriverError(protocol.DRIVER_LOST, f"bus error on {key_expr}: {exc}") from None
+    waited = time.monotonic() - t0
+    raise DriverError(protocol.TIMEOUT, f"no reply from {key_expr} after {waited:.3f} s "
+                                        f"(timeout {timeout_s} s; no queryable answered)")
+
+
+def request(session: zenoh.Session, key_expr: str, payload: dict[str, Any] | None,
+            timeout_s: float) -> dict[str, Any]:
+    """JSON request -> the success reply object (``{"v": 1, "ok": true, ...}``).
+
+    ``payload`` holds the request fields (``v`` is added). Raises DriverError as
+    :func:`query`, and ``DriverError("BAD_REQUEST")`` when the payload cannot be encoded
+    (NaN, unserialisable value) or ``DriverError("BAD_REPLY")`` for a malformed reply.
+    """
+    try:
+        data = protocol.encode_request(payload)
+    except protocol.ProtocolError as exc:
+        raise DriverError(protocol.BAD_REQUEST, f"{key_expr}: {exc}") from None
+    return protocol.decode_reply(query(session, key_expr, data, timeout_s))
+
+
+def request_bytes(session: zenoh.Session, key_expr: str, payload: dict[str, Any] | None,
+                  timeout_s: float) -> bytes:
+    """JSON request -> binary success reply (errors come as JSON error replies)."""
+    try:
+        data = protocol.encode_request(payload)
+    except protocol.ProtocolError as exc:
+        raise DriverError(protocol.BAD_REQUEST, f"{key_expr}: {exc}") from None
+    return query(session, key_expr, data, timeout_s)
+
+
+# -------------------------------------------------------------------- liveliness
+
+class AliveToken:
+    """A liveliness token on ``key_expr`` held until :meth:`close` (idempotent) or until
+    this object is garbage-collected: keep a reference for as long as it should live."""
+
+    def __init__(self, session: zenoh.Session, key_expr: str):
+        self.key_expr = key_expr
+        self._token = session.liveliness().declare_token(key_expr)
+        self._lock = threading.Lock()
+        self._closed = False
+
+    def close(self) -> None:
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        try:
+            self._token.undeclare()
+        except zenoh.ZError:   # session already closed: the token is gone with it
+            pass
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def __enter__(self) -> "AliveToken":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def declare_alive(session: zenoh.Session, key_expr: str) -> AliveToken:
+    """Declare a liveliness token (close it, or use it as a context manager)."""
+    return AliveToken(session, key_expr)
+
+
+class RunnerPresence(AliveToken):
+    """The runner's token ``mmpa/<robot>/runner/alive``: drivers stop motions when it goes."""
+
+    def __init__(self, session: zenoh.Session, robot_id: str):
+        super().__init__(session, protocol.runner_alive_key(robot_id))
+        self.robot_id = robot_id
+
+
+class LivelinessWatcher:
+    """Tracks whether a liveliness token matching ``key_expr`` is present.
+
+    A subscriber with ``history=True`` reports tokens present at declaration and every
+    later change; the constructor also queries the present tokens once (at most
+    ``seed_timeout_s``) so that :attr:`alive` is right as soon as it returns.
+    ``on_change(alive)`` is called on each transition, from a zenoh thread: keep it short.
+    """
+
+    def __init__(self, session: zenoh.Session, key_expr: str,
+                 on_change: Callable[[bool], None] | None = None, seed_timeout_s: float = 1.0):
+        self.key_expr = key_expr
+        self._on_change = on_change
+        self._cond = threading.Condition()
+        self._present: set[str] = set()
+        self._deleted: set[str] = set()       # DELETEs seen while seeding
+        self._closed = False
+        self._transitions = 0
+        self._seeded = False
+        self._sub = session.liveliness().declare_subscriber(key_expr, self._on_sample, history=True)
+        try:
+            replies = session.liveliness().get(key_expr, timeout=_check_timeout(seed_timeout_s))
+            for reply in replies:
+                if reply.ok is not None:
+                    k = str(reply.ok.key_expr)
+                    with self._cond:
+                        if k not in self._deleted:
+                            self._set(k, True)
+        except zenoh.ZError as exc:
+            log.warning("liveliness query on %s failed: %s", key_expr, exc)
+        with self._cond:
+            self._deleted.clear()
+            self._seeded = True
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        k = str(sample.key_expr)
+        with self._cond:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._set(k, True)
+            else:
+                if not self._seeded:
+                    self._deleted.add(k)
+                self._set(k, False)
+
+    def _set(self, k: str, present: bool) -> None:
+        # called with self._cond held
+        was = bool(self._present)
+        if present:
+            self._present.add(k)
+        else:
+            self._present.discard(k)
+        now = bool(self._present)
+        if now != was:
+            self._transitions += 1
+            self._cond.notify_all()
+            if self._on_change is not None and not self._closed:
+                try:
+                    self._on_change(now)
+                except Exception:   # a callback bug must not break liveliness tracking
+                    log.exception("liveliness on_change callback for %s failed", self.key_expr)
+
+    @property
+    def alive(self) -> bool:
+        """True while at least one matching token is present."""
+        with self._cond:
+            return bool(self._present)
+
+    @property
+    def present(self) -> frozenset[str]:
+        with self._cond:
+            return frozenset(self._present)
+
+    def wait_alive(self, timeout_s: float) -> bool:
+        """Block until a token is present (True) or ``timeout_s`` passes (False)."""
+        with self._cond:
+            return self._cond.wait_for(lambda: bool(self._present) or self._closed, timeout=timeout_s) \
+                and bool(self._present)
+
+    def wait_gone(self, timeout_s: float) -> bool:
+        """Block until no token is present (True) or ``timeout_s`` passes (False)."""
+        with self._cond:
+            return self._cond.wait_for(lambda: not self._present, timeout=timeout_s)
+
+    def close(self) -> None:
+        with self._cond:
+            if self._closed:
+                return
+            self._closed = True
+            self._cond.notify_all()
+        try:
+            self._sub.undeclare()
+        except zenoh.ZError:
+            pass
+
+    def __enter__(self) -> "LivelinessWatcher":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

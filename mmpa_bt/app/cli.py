@@ -1,0 +1,344 @@
+"""The ``mmpa`` command (DESIGN.md §9).
+
+Exit status: 0 success / valid, 1 task failure / invalid task (validate), 2 usage or
+configuration errors (``run`` on a bad task file or bundle: before any driver is contacted).
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import tempfile
+from enum import Enum
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="mmpa-bt: teach a mobile-manipulator task once, repeat it with IPE, as a behaviour tree.")
+
+
+class ShowFormat(str, Enum):
+    ascii = "ascii"
+    dot = "dot"
+
+
+def _console(stderr: bool = False):
+    from rich.console import Console
+
+    return Console(stderr=stderr, highlight=False, soft_wrap=True)
+
+
+def _err(msg: str) -> None:
+    print(msg, file=sys.stderr)
+
+
+def _parse_parking_error(text: str | None) -> tuple[float, float, float] | None:
+    if text is None:
+        return None
+    parts = text.split(",")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        raise typer.BadParameter(f"expected X,Y,YAW (metres, metres, degrees), got {text!r}") from None
+    if len(values) != 3:
+        raise typer.BadParameter(f"expected 3 numbers X,Y,YAW (metres, metres, degrees), got {len(values)}")
+    return values  # type: ignore[return-value]
+
+
+def _robot(robot: Optional[Path]):
+    from mmpa_bt.robot_config import RobotConfigError, load_robot_config
+
+    try:
+        return load_robot_config(robot)
+    except RobotConfigError as exc:
+        _err(str(exc))
+        raise typer.Exit(2) from None
+
+
+ROBOT_OPT = typer.Option(None, "--robot", help="robot config YAML (default: the embedded simulated robot)")
+SEED_OPT = typer.Option(None, "--seed", help="seed of the simulator's random draws (parking error, noise)")
+PARK_OPT = typer.Option(None, "--parking-error",
+                        help="park the simulated base X,Y,YAW (m, m, deg) off the taught pose instead of drawing it")
+REALTIME_OPT = typer.Option(False, "--realtime", help="simulate motion in real time (default: faster)")
+QUIET_OPT = typer.Option(False, "--quiet", "-q", help="print only the outcome")
+
+
+@app.command()
+def validate(tasks: list[Path] = typer.Argument(..., help="task YAML files"),
+             robot: Optional[Path] = ROBOT_OPT) -> None:
+    """Check task files and their bundles; exit 0 when all are valid, 1 otherwise."""
+    from mmpa_bt.task.bundle import verify_bundle
+    from mmpa_bt.task.taskfile import validate_task
+
+    named = set(_robot(robot).named_poses)
+    bad = 0
+    for task in tasks:
+        problems = validate_task(task, check_bundle=verify_bundle, named_poses=named)
+        for p in problems:
+            print(p)
+        if problems:
+            bad += 1
+        else:
+            print(f"{task}: ok")
+    raise typer.Exit(1 if bad else 0)
+
+
+@app.command()
+def show(task: Path, fmt: ShowFormat = typer.Option(ShowFormat.ascii, "--format", help="ascii or dot")) -> None:
+    """Draw a task's tree (ascii, or graphviz dot)."""
+    from mmpa_bt.task.taskfile import TaskFileError, load_task
+    from mmpa_bt.app.tree import render_ascii, render_dot
+
+    try:
+        spec = load_task(task, require_bundle=False)
+    except TaskFileError as exc:
+        _err(str(exc))
+        raise typer.Exit(1) from None
+    print(render_ascii(spec) if fmt == ShowFormat.ascii else render_dot(spec))
+
+
+def _install_sigint_as_keyboard_interrupt() -> None:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def _run(task: Path, cfg, out: Optional[Path], seed, parking_error, realtime, quiet) -> int:
+    from mmpa_bt.task.bundle import BundleError
+    from mmpa_bt.app.connection import SimOptions
+    from mmpa_bt.app.progress import ProgressPrinter
+    from mmpa_bt.app.runner import InvalidTask, run_task
+
+    printer = ProgressPrinter(_console(), quiet=quiet)
+    sim = SimOptions(seed=seed, parking_error_xy_yaw=parking_error, realtime=realtime)
+    _install_sigint_as_keyboard_interrupt()
+    try:
+        outcome = run_task(task, cfg, out_dir=out, sim_options=sim, printer=printer)
+    except InvalidTask as exc:
+        for line in exc.problems:
+            _err(line)
+        return 2
+    except BundleError as exc:
+        _err(str(exc))
+        return 2
+    r = outcome.report
+    c = _console()
+    style = "green" if outcome.status == "success" else "red"
+    c.print(f"[bold {style}]{outcome.status}[/bold {style}]" + (f": {outcome.reason} ({r.get('reason_message')})" if outcome.reason else "")
+            + f" in {r.get('seconds', 0):.1f} s")
+    its = r.get("ipe", {}).get("iterations", [])
+    c.print(f"IPE: {len(its)} iteration(s), converged: {r.get('ipe', {}).get('converged')}")
+    truth = r.get("truth") or {}
+    if truth.get("E_t") is not None:
+        c.print(f"truth: E_R {truth['E_R']:.4f}, E_t {truth['E_t'] * 1000:.2f} mm")
+    pe = truth.get("path_error_mm") or {}
+    if "max" in pe:
+        c.print(f"truth: path error mean {pe['mean']:.3f} mm, max {pe['max']:.3f} mm over {pe['samples']} samples")
+    if out is not None:
+        c.print(f"report: {Path(out) / 'report.json'}")
+    return outcome.exit_code
+
+
+@app.command()
+def run(task: Path, robot: Optional[Path] = ROBOT_OPT,
+        out: Optional[Path] = typer.Option(None, "--out", help="directory for report.json"),
+        seed: Optional[int] = SEED_OPT, parking_error: Optional[str] = PARK_OPT,
+        realtime: bool = REALTIME_OPT, quiet: bool = QUIET_OPT) -> None:
+    """Run a task: exit 0 on success, 1 on task failure, 2 on a bad task file or bundle."""
+    cfg = _robot(robot)
+    raise typer.Exit(_run(task, cfg, out, seed, _parse_parking_error(parking_error), realtime, quiet))
+
+
+def _teach(name: str, cfg, out_dir: Path, scripted: str, seed, quiet) -> "object":
+    from mmpa_bt.app.connection import SimOptions, connect_robot
+    from mmpa_bt.app.progress import ProgressPrinter
+    from mmpa_bt.app.teach import TeachError, teach_scripted
+
+    from mmpa_bt.app.connection import ConnectionError_
+    from mmpa_bt.app.teach import TeachAborted, teach_guided
+
+    printer = ProgressPrinter(_console(), quiet=quiet)
+    try:
+        # simulation: the base stands exactly where it is taught (no parking error is drawn)
+        with connect_robot(cfg, SimOptions(seed=seed) if cfg.kind == "sim" else None) as conn:
+            if cfg.kind == "sim":
+                return teach_scripted(name, out_dir, cfg, conn, demo=scripted, printer=printer)
+            return teach_guided(name, out_dir, cfg, conn, printer=printer)
+    except TeachAborted as exc:
+        _err(f"teach aborted: {exc}")
+        raise typer.Exit(1) from None
+    except TeachError as exc:
+        _err(f"teach failed, nothing written: {exc}")
+        raise typer.Exit(1) from None
+    except ConnectionError_ as exc:
+        _err(str(exc))
+        raise typer.Exit(2) from None
+
+
+@app.command()
+def teach(name: str, robot: Optional[Path] = ROBOT_OPT,
+          scripted: str = typer.Option("valve", "--scripted", help="scripted demonstration (simulation): valve"),
+          out: Path = typer.Option(Path("tasks"), "--out", help="directory for NAME.yaml and NAME.bundle/"),
+          seed: Optional[int] = SEED_OPT, quiet: bool = QUIET_OPT) -> None:
+    """Record a task bundle and a task file: in simulation a scripted demonstration, on a real
+    robot guided prompts (freedrive, capture the reference, record the path by hand)."""
+    cfg = _robot(robot)
+    _install_sigint_as_keyboard_interrupt()
+    _teach(name, cfg, out, scripted, seed, quiet)
+
+
+@app.command()
+def demo(out: Optional[Path] = typer.Option(None, "--out", help="directory for the task, its bundle and report.json"),
+         seed: Optional[int] = SEED_OPT, parking_error: Optional[str] = PARK_OPT,
+         realtime: bool = REALTIME_OPT, quiet: bool = QUIET_OPT) -> None:
+    """Teach a demo task in simulation, then run it (the whole loop of the paper)."""
+    pe = _parse_parking_error(parking_error)
+    cfg = _robot(None)
+    _install_sigint_as_keyboard_interrupt()
+    tmp = None
+    if out is None:
+        tmp = tempfile.TemporaryDirectory(prefix="mmpa-demo-")
+        out = Path(tmp.name)
+    try:
+        result = _teach("demo_valve", cfg, out, "valve", seed, quiet)
+        code = _run(result.task_file, cfg, out, seed, pe, realtime, quiet)
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    raise typer.Exit(code)
+
+
+@app.command()
+def sim(world: Optional[Path] = typer.Option(None, "--world", help="world config YAML (default: the demo world)"),
+        listen: str = typer.Option("tcp/127.0.0.1:7447", "--listen", help="zenoh endpoint to listen on"),
+        seed: Optional[int] = SEED_OPT) -> None:
+    """Serve the simulated drivers (arm, camera, base, truth) until Ctrl-C."""
+    import threading
+
+    from drivers.bus.session import BusConfig, open_session
+    from drivers.bus.serve import serve_drivers
+    from drivers.sim.arm import SimArm
+    from drivers.sim.base import SimBase
+    from drivers.sim.camera import SimCamera
+    from drivers.sim.config import load_world_config
+    from drivers.sim.world import SimWorld
+
+    try:
+        wcfg = load_world_config(world, **({"seed": seed} if seed is not None else {}))
+        bus_cfg = BusConfig(mode="peer", listen=[listen], connect=[])
+    except ValueError as exc:
+        _err(str(exc))
+        raise typer.Exit(2) from None
+    w = SimWorld(wcfg)
+    _install_sigint_as_keyboard_interrupt()
+    with open_session(bus_cfg) as session, serve_drivers(
+            session, wcfg.robot_id, arm=SimArm(w), base=SimBase(w),
+            extra={"sim/truth": lambda req: w.truth(**req)}), serve_drivers(session, wcfg.robot_id, camera=SimCamera(w)):
+        print(f"simulated robot {wcfg.robot_id!r} served on {listen}; Ctrl-C to stop")
+        try:
+            threading.Event().wait()
+        except KeyboardInterrupt:
+            print("stopped")
+
+
+class DriverKind(str, Enum):
+    arm = "arm"
+    camera = "camera"
+    base = "base"
+
+
+@app.command()
+def driver(kind: DriverKind, robot: Path = typer.Option(..., "--robot", help="robot config YAML of a real robot")) -> None:
+    """Serve a real driver (arm: UR via ur_rtde, camera: RealSense, base: Nav2) until Ctrl-C."""
+    import threading
+
+    from drivers.bus.session import BusConfig, open_session
+    from drivers.bus.serve import serve_drivers
+
+    cfg = _robot(robot)
+    if cfg.kind != "real" or cfg.bus.config is None:
+        _err(f"{cfg.source}: kind must be 'real' with a bus.config zenoh file to serve a real driver "
+             f"(the simulated drivers are served by `mmpa sim`)")
+        raise typer.Exit(2)
+    _install_sigint_as_keyboard_interrupt()
+    try:
+        bus_cfg = BusConfig.from_file(cfg.resolve(cfg.bus.config))
+    except ValueError as exc:
+        _err(f"{cfg.source}: bus.config: {exc}")
+        raise typer.Exit(2) from None
+    with open_session(bus_cfg) as session:
+        try:
+            impl = _make_driver(kind, cfg, session)
+        except ValueError as exc:  # configuration errors name file and field
+            _err(str(exc))
+            raise typer.Exit(2) from None
+        except RuntimeError as exc:  # the device or controller cannot be reached
+            _err(f"{kind.value} driver of robot {cfg.robot_id!r} could not start: {exc}")
+            raise typer.Exit(1) from None
+        try:
+            with serve_drivers(session, cfg.robot_id, **{kind.value: impl}):
+                print(f"{kind.value} driver of robot {cfg.robot_id!r} served; Ctrl-C to stop")
+                threading.Event().wait()
+        except KeyboardInterrupt:
+            print("stopped")
+        finally:
+            close = getattr(impl, "close", None)
+            if callable(close):
+                close()
+
+
+def _make_driver(kind: "DriverKind", cfg, session):
+    """The real driver named by ``kind``, configured from the robot config."""
+    if kind == DriverKind.arm:
+        from drivers.ur.driver import URArm
+
+        return URArm.from_robot_config(cfg)
+    if kind == DriverKind.camera:
+        from drivers.interfaces import DriverError
+        from drivers.realsense.driver import RealSenseCamera
+
+        camera = RealSenseCamera.from_robot_config(cfg)
+        try:
+            camera.start()          # no device / wrong device: a clear error now, not at the first capture
+        except DriverError as exc:
+            raise ValueError(f"{cfg.source}: realsense: {exc.message}") from None
+        return camera
+    from drivers.nav2.driver import Nav2Base
+
+    return Nav2Base.from_robot_config(cfg, session)
+
+
+bench_app = typer.Typer(no_args_is_help=True, help="Experiments and benchmarks: print figures, write results.json, "
+                                                 "tables.md and PNG plots to --out.")
+app.add_typer(bench_app, name="bench")
+
+
+@bench_app.command("registration")
+def bench_registration(quick: bool = typer.Option(False, "--quick", help="fewer pairs (a smoke run)"),
+                       suite: Optional[list[str]] = typer.Option(None, "--suite", help="sim and/or tum (default both)"),
+                       out: Path = typer.Option(Path("out/bench-registration"), "--out")) -> None:
+    """Registration: ours against the paper's straightforward pipeline, same pairs, one run."""
+    from mmpa_bt.bench.registration import run_cli
+
+    raise typer.Exit(run_cli(quick=quick, suites=suite or None, out=out))
+
+
+@bench_app.command("paper")
+def bench_paper(site: str = typer.Option("site1", "--site", help="site1, site2, site2p or all"),
+                trials: Optional[int] = typer.Option(None, "--trials", min=1,
+                                                     help="trials per site (default 30) or per scene (default 10)"),
+                seed: int = typer.Option(0, "--seed"),
+                ablation: Optional[str] = typer.Option(None, "--ablation", help="alpha, beta or scenes"),
+                out: Path = typer.Option(Path("out/bench-paper"), "--out")) -> None:
+    """The paper's experiments on the simulator, with its figures beside ours."""
+    from mmpa_bt.bench.paper import run_cli
+
+    raise typer.Exit(run_cli(site=site, trials=trials, seed=seed, ablation=ablation, out=out))
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

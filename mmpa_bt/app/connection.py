@@ -1,0 +1,125 @@
+"""A connection to a robot's drivers over zenoh: the simulated robot in-process, or a real one.
+
+For a robot config of kind ``sim`` the simulated world and its arm, camera and base
+drivers are started in this process and served on a loopback zenoh session; the
+runner reaches them through a second session, exactly as it reaches real drivers.
+"""
+
+from __future__ import annotations
+
+import json
+from contextlib import ExitStack, contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator
+
+from mmpa_bt.robot_config import RobotConfig
+
+
+class ConnectionError_(RuntimeError):
+    """The drivers could not be reached (not alive within the timeout)."""
+
+
+@dataclass
+class SimOptions:
+    """Overrides for the simulated world: seed, a fixed parking error [x, y, yaw]
+    (m, m, deg) instead of a drawn one, real-time motion, a world config file."""
+
+    seed: int | None = None
+    parking_error_xy_yaw: tuple[float, float, float] | None = None
+    realtime: bool = False
+    world: Path | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def world_overrides(self) -> dict[str, Any]:
+        over: dict[str, Any] = dict(self.extra)
+        if self.seed is not None:
+            over["seed"] = self.seed
+        if self.realtime:
+            over["speedup"] = 1.0
+        return over
+
+
+@dataclass
+class RobotConnection:
+    """What the runner and the teach command use: the clients and, in simulation, truth."""
+
+    robot_id: str
+    clients: Any                     # drivers.interfaces.Clients (arm, camera, base)
+    session: Any                     # the runner's zenoh session
+    timeout_s: float
+    is_sim: bool
+    world: Any = None                # the in-process SimWorld, when simulated
+    _publisher: Any = None
+
+    def truth(self, **request: Any) -> dict[str, Any] | None:
+        """Ground truth from the simulator over the bus (None on a real robot)."""
+        if not self.is_sim:
+            return None
+        from drivers.bus import messages as protocol
+        from drivers.bus.session import request as bus_request
+
+        return bus_request(self.session, protocol.sim_truth_key(self.robot_id), request, self.timeout_s)
+
+    def publish_status(self, status: dict[str, Any]) -> None:
+        """Publish the tree status on ``mmpa/<robot>/runner/status`` (JSON)."""
+        if self._publisher is not None:
+            self._publisher.put(json.dumps({"v": 1, **status}))
+
+
+def _sim_world(cfg: RobotConfig, sim: SimOptions):
+    from drivers.sim.config import load_world_config
+    from drivers.sim.world import SimWorld
+
+    world_path = sim.world or cfg.resolve(cfg.sim.world)
+    overrides = sim.world_overrides()
+    world_cfg = load_world_config(world_path, **overrides)
+    if sim.parking_error_xy_yaw is not None:
+        pe = world_cfg.parking_error.model_copy(update={"fixed_xy_yaw": [float(v) for v in sim.parking_error_xy_yaw]})
+        world_cfg = world_cfg.model_copy(update={"parking_error": pe})
+    if world_cfg.robot_id != cfg.robot_id:
+        raise ValueError(f"{world_path}: robot_id {world_cfg.robot_id!r} differs from the robot config's {cfg.robot_id!r}")
+    return SimWorld(world_cfg)
+
+
+@contextmanager
+def connect_robot(cfg: RobotConfig, sim: SimOptions | None = None) -> Iterator[RobotConnection]:
+    """Reach the robot's drivers; in simulation start them first. Everything is closed on exit."""
+    from drivers.bus import messages as protocol
+    from drivers.bus.session import BusConfig, RunnerPresence, open_loopback_pair, open_session
+    from drivers.bus.client import connect_clients
+    from drivers.bus.serve import serve_drivers
+
+    timeout_s = cfg.request_timeout_s
+    with ExitStack() as stack:
+        world = None
+        if cfg.kind == "sim":
+            world = _sim_world(cfg, sim or SimOptions())
+            from drivers.sim.arm import SimArm
+            from drivers.sim.base import SimBase
+            from drivers.sim.camera import SimCamera
+
+            server, session = stack.enter_context(open_loopback_pair())
+            # the runner's token goes first and is withdrawn last: closing the servers
+            # before it keeps the drivers from reporting a lost runner at a normal exit
+            stack.enter_context(RunnerPresence(session, cfg.robot_id))
+            # the camera is served on its own so that a render never holds up arm calls
+            stack.enter_context(serve_drivers(
+                server, cfg.robot_id, arm=SimArm(world), base=SimBase(world),
+                extra={"sim/truth": lambda req: world.truth(**req)}))
+            stack.enter_context(serve_drivers(server, cfg.robot_id, camera=SimCamera(world)))
+        else:
+            if cfg.bus.config is None:
+                raise ValueError(f"{cfg.source}: bus.config: a real robot needs a zenoh config file")
+            session = stack.enter_context(open_session(BusConfig.from_file(cfg.resolve(cfg.bus.config))))
+            stack.enter_context(RunnerPresence(session, cfg.robot_id))
+        publisher = session.declare_publisher(protocol.runner_status_key(cfg.robot_id))
+        stack.callback(publisher.undeclare)
+        clients = connect_clients(session, cfg.robot_id, timeout_s=timeout_s)
+        stack.callback(clients.close)
+        missing = clients.wait_alive(timeout_s)
+        if missing:
+            raise ConnectionError_(f"driver(s) not alive within {timeout_s:.1f} s: {', '.join(missing)} "
+                                   f"(robot {cfg.robot_id!r}; are the drivers running?)")
+        yield RobotConnection(robot_id=cfg.robot_id, clients=clients, session=session, timeout_s=timeout_s,
+                              is_sim=world is not None, world=world, _publisher=publisher)

@@ -1,0 +1,305 @@
+"""Tick loop, halting, and the run report (report.json).
+
+The runner builds the validated task tree against a robot connection, ticks it until it
+ends (or a deadline passes, or Ctrl-C), stops the arm whenever it halts the tree early,
+and writes ``report.json``. Expected outcomes are statuses in the report; exceptions are
+kept for configuration errors and bugs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import py_trees
+
+from mmpa_bt.app.progress import ProgressPrinter
+from mmpa_bt.reasons import Reason
+
+REPORT_NAME = "report.json"
+
+
+class InvalidTask(Exception):
+    """The task file or its bundle has problems (one preformatted line each)."""
+
+    def __init__(self, problems: list[str]):
+        self.problems = list(problems)
+        super().__init__("\n".join(self.problems))
+
+
+@dataclass
+class RunOptions:
+    """How to run: tick period (s), overall deadline (s)."""
+
+    tick_period_s: float = 0.01
+    deadline_s: float = 900.0
+
+
+@dataclass
+class RunOutcome:
+    status: str                      # "success" | "failure"
+    reason: str | None
+    report: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def exit_code(self) -> int:
+        return 0 if self.status == "success" else 1
+
+
+def _bb_get(key: str, default: Any = None) -> Any:
+    return py_trees.blackboard.Blackboard.storage.get(f"/mmpa/{key}", default)
+
+
+def _node_path(node: py_trees.behaviour.Behaviour) -> str:
+    names = []
+    n: py_trees.behaviour.Behaviour | None = node
+    while n is not None:
+        names.append(n.name)
+        n = n.parent
+    return "/".join(reversed(names))
+
+
+class _StatusWatcher:
+    """Reports every node whose status changed since the last tick."""
+
+    def __init__(self, root: py_trees.behaviour.Behaviour, printer: ProgressPrinter, publish=None):
+        self.root = root
+        self.printer = printer
+        self.publish = publish
+        self.last: dict[int, str] = {}
+
+    def __call__(self, tree: py_trees.trees.BehaviourTree) -> None:
+        changed = []
+        for node in self.root.iterate():
+            status = node.status.name
+            if self.last.get(id(node)) != status:
+                self.last[id(node)] = status
+                if status != "INVALID":
+                    changed.append((node, _node_path(node), status))
+        for node, path, status in changed:
+            if not node.children or node is self.root:   # leaves, and the root's outcome
+                self.printer.node_status(path, status)
+        changed = [(p, s) for _, p, s in changed]
+        if changed and self.publish is not None:
+            self.publish({"nodes": [{"path": p, "status": s} for p, s in changed],
+                          "root": self.root.status.name})
+
+
+def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
+    """Write JSON to ``path`` via a temporary sibling and a rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    with os.fdopen(fd, "w") as f:
+        json.dump(data, f, indent=2, default=_json_default)
+        f.write("\n")
+    os.replace(tmp, path)
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, Reason):
+        return o.value
+    raise TypeError(f"not JSON-serialisable: {type(o).__name__}")
+
+
+def tick_until_done(root: py_trees.behaviour.Behaviour, *, printer: ProgressPrinter,
+                    stop_arm, options: RunOptions, publish=None) -> tuple[str, str | None, str | None]:
+    """Tick ``root`` until it leaves RUNNING. Returns (status, reason, message).
+
+    Ctrl-C or the deadline halt the tree (every running behaviour's terminate stops
+    what it started) and then stop the arm once more, whatever the tree did.
+    """
+    tree = py_trees.trees.BehaviourTree(root)
+    tree.add_post_tick_handler(_StatusWatcher(root, printer, publish))
+    deadline = time.monotonic() + options.deadline_s
+    halted: tuple[Reason, str] | None = None
+    try:
+        while True:
+            tree.tick()
+            if root.status != py_trees.common.Status.RUNNING:
+                break
+            if time.monotonic() > deadline:
+                halted = (Reason.TIMEOUT, f"run deadline of {options.deadline_s:.0f} s passed")
+                break
+            time.sleep(options.tick_period_s)
+    except KeyboardInterrupt:
+        halted = (Reason.CANCELLED, "interrupted by the operator (Ctrl-C)")
+    if halted is not None:
+        printer.line(f"[red]halting[/red]: {halted[1]}")
+        try:
+            root.stop(py_trees.common.Status.INVALID)
+        finally:
+            stop_arm()
+        return "failure", halted[0].value, halted[1]
+    if root.status == py_trees.common.Status.SUCCESS:
+        return "success", None, None
+    reason = _bb_get("reason")
+    message = _bb_get("reason_message")
+    return "failure", (reason.value if isinstance(reason, Reason) else reason), message
+
+
+def ipe_section() -> dict[str, Any]:
+    """The ``ipe`` part of the report, from the blackboard."""
+    dT_B = _bb_get("dT_B")
+    return {
+        "converged": bool(_bb_get("ipe_converged", False)),
+        "iterations": list(_bb_get("ipe_iterations", []) or []),
+        "search": list(_bb_get("ipe_search", []) or []),
+        "dT_B": None if dT_B is None else np.asarray(dT_B).tolist(),
+    }
+
+
+# ---------------------------------------------------------------- a whole run
+
+def check_task(task_path: Path, named_poses: set[str] | None) -> list[str]:
+    """Every problem of a task file and its bundle, one line each (no driver contacted)."""
+    from mmpa_bt.task.bundle import verify_bundle
+    from mmpa_bt.task.taskfile import validate_task
+
+    return [str(p) for p in validate_task(task_path, check_bundle=verify_bundle, named_poses=named_poses)]
+
+
+def truth_section(conn, bundle, path_motion_id: str | None, dT_B_est: np.ndarray | None) -> dict[str, Any]:
+    """Ground truth of a simulated run: true dT_B, E_R/E_t of the estimate, path error.
+
+    The taught arm-base pose in the map is the bundle's ``T_map_mobile`` times the true
+    mount ``T_mobile_base``: the simulator localises perfectly, so at teaching time the
+    recorded parking pose is the true one. The taught TCP poses are the TRUE forward
+    kinematics of the recorded joints (what the arm really did while teaching).
+    """
+    from mmpa_bt.evaluation import estimate_errors, path_error_mm, true_base_offset
+    from mmpa_bt.geometry import xyzrpy_from_T
+
+    # the taught path in the world through the arm's TRUE kinematics (the simulator's arm
+    # differs from the nominal model the controller reports, as a real arm does)
+    request: dict[str, Any] = {"true_fk_q": np.asarray(bundle.path.q).tolist()}
+    if path_motion_id:
+        request["motion_id"] = path_motion_id
+    truth = conn.truth(**request)
+    T_mobile_base = np.asarray(truth["T_mobile_base"], dtype=float)
+    T_map_base_taught = np.asarray(bundle.T_map_mobile) @ T_mobile_base
+    T_map_base_now = np.asarray(truth["T_map_base"], dtype=float)
+    dT_B_true = true_base_offset(T_map_base_taught, T_map_base_now)
+    out: dict[str, Any] = {"dT_B": dT_B_true.tolist(), "dT_B_xyzrpy": xyzrpy_from_T(dT_B_true).tolist(),
+                           "parking_error_xyzrpy": truth.get("parking_error_xyzrpy")}
+    out["_paths"] = None
+    if dT_B_est is not None:
+        out.update(estimate_errors(dT_B_true, np.asarray(dT_B_est)))
+    else:
+        out.update({"E_R": None, "E_t": None, "axis_error": None})
+    out["path_error_mm"] = None
+    motions = truth.get("motions") or {}
+    out["motion_states"] = {mid: m.get("state") for mid, m in motions.items()}
+    out["arm_moving_at_end"] = bool(truth.get("arm_moving", False))
+    if path_motion_id and path_motion_id in motions:
+        executed = np.asarray(motions[path_motion_id]["T_map_tcp"], dtype=float)
+        taught = np.einsum("ij,njk->nik", T_map_base_taught, np.asarray(truth["true_fk_T_base_tcp"], dtype=float))
+        if len(executed) == len(taught):
+            out["path_error_mm"] = path_error_mm(taught, executed)
+            out["_paths"] = (taught, executed)
+        else:
+            out["path_error_mm"] = {"error": f"executed {len(executed)} samples of {len(taught)}"}
+    return out
+
+
+def run_task(task_path: Path, cfg, *, out_dir: Path | None, sim_options=None,
+             printer: ProgressPrinter | None = None, options: RunOptions | None = None,
+             registration_config=None) -> RunOutcome:
+    """Validate, connect, build, tick, report. Raises ``InvalidTask`` (or ``BundleError``)
+    before any driver is contacted when the task or its bundle is bad."""
+    from behaviors.blackboard import init_blackboard
+    from behaviors.context import RobotContext
+    from mmpa_bt.task.bundle import BundleError, load_bundle
+    from mmpa_bt.app.connection import connect_robot
+    from mmpa_bt.kinematics import kinematics_for
+    from mmpa_bt.task.taskfile import load_task
+    from mmpa_bt.app.tree import build_tree
+
+    printer = printer or ProgressPrinter()
+    options = options or RunOptions()
+    task_path = Path(task_path)
+    problems = check_task(task_path, set(cfg.named_poses))
+    if problems:
+        raise InvalidTask(problems)
+    spec = load_task(task_path, named_poses=set(cfg.named_poses))
+    bundle = load_bundle(spec.bundle)
+    if bundle.arm_model != cfg.arm_model:
+        raise BundleError(f"{spec.bundle}/bundle.yaml: arm_model {bundle.arm_model!r} differs from the robot's "
+                          f"{cfg.arm_model!r}")
+    t0 = time.monotonic()
+    report: dict[str, Any] = {"task": spec.task, "task_file": str(task_path), "robot": cfg.robot_id}
+    init_blackboard()
+    with connect_robot(cfg, sim_options) as conn:
+        arm = conn.clients.arm
+        ctx = RobotContext(arm=arm, camera=conn.clients.camera, base=conn.clients.base,
+                           kinematics=kinematics_for(cfg.arm_model), bundle=bundle,
+                           T_tcp_camera=cfg.T_tcp_camera, named_poses=cfg.named_pose_arrays(),
+                           limits=joint_limits_for(cfg), registration_config=registration_config,
+                           on_event=printer.event)
+        root = build_tree(spec, ctx)
+        printer.beta = _ipe_beta(spec)
+        if any(node.type == "ipe" for node in spec.nodes()):
+            t_prep = time.monotonic()
+            ctx.registration_target()   # prepare the taught reference once (cached in the bundle)
+            printer.line(f"taught reference prepared for registration in {time.monotonic() - t_prep:.2f} s")
+        printer.line(f"running task {spec.task!r} on robot {cfg.robot_id!r} ({'simulated' if conn.is_sim else 'real'})")
+
+        def stop_arm() -> None:
+            try:
+                arm.stop()
+            except Exception as exc:  # the arm may be the thing that is gone
+                printer.line(f"[red]could not stop the arm[/red]: {exc}")
+
+        status, reason, message = tick_until_done(root, printer=printer, stop_arm=stop_arm,
+                                                  options=options, publish=conn.publish_status)
+        report.update({"status": status, "reason": reason, "reason_message": message,
+                       "seconds": time.monotonic() - t0, "ipe": ipe_section(),
+                       "motions": list(_bb_get("motions", []) or [])})
+        if conn.is_sim:
+            try:
+                report["truth"] = truth_section(conn, bundle, _bb_get("path_motion_id"), _bb_get("dT_B"))
+            except Exception as exc:
+                report["truth"] = {"error": f"ground truth unavailable: {exc}"}
+        conn.publish_status({"root": status.upper(), "reason": reason, "done": True})
+    paths = (report.get("truth") or {}).pop("_paths", None)
+    if out_dir is not None:
+        write_json_atomic(Path(out_dir) / REPORT_NAME, report)
+        from mmpa_bt.app.plots import plot_run
+
+        try:
+            plot_run(report, *(paths or (None, None)), path=Path(out_dir) / "run.png")
+        except Exception as exc:  # a picture must never cost the report
+            printer.line(f"[yellow]could not draw run.png[/yellow]: {exc}")
+    return RunOutcome(status=status, reason=reason, report=report)
+
+
+def _ipe_beta(spec) -> int | None:
+    """``attempts`` of the retry that wraps an ``ipe`` node (IPE's beta), if any."""
+    for node in spec.nodes():
+        if node.type == "retry" and any(child.type == "ipe" for child in node.children):
+            return int(node.params.attempts)
+    return None
+
+
+def joint_limits_for(cfg):
+    """The planner's joint limits: the arm model's, capped by a real arm driver's configured
+    speed and acceleration caps (so that a plan is never refused by the driver's checks)."""
+    from mmpa_bt.planning import JointLimits
+
+    limits = JointLimits.ur5e()
+    ur = cfg.ur or {}
+    if "max_joint_speed_rad_s" in ur or "max_joint_acc_rad_s2" in ur:
+        limits = JointLimits(
+            position=limits.position,
+            velocity=np.minimum(limits.velocity, float(ur.get("max_joint_speed_rad_s", np.inf))),
+            acceleration=np.minimum(limits.acceleration, float(ur.get("max_joint_acc_rad_s2", np.inf))))
+    return limits

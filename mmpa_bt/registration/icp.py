@@ -1,0 +1,233 @@
+"""Coloured point-to-plane ICP against a prepared target level, its information and degeneracy.
+
+Objective (Park, Zhou, Koltun 2017, "Colored Point Cloud Registration Revisited"):
+``lambda * sum r_G^2 + (1 - lambda) * sum r_C^2`` with the geometric residual
+``r_G = n_q . (T p - q)`` and the colour residual ``r_C = I_q + g_q . (T p - q) - I_p``
+(``g_q`` the target's tangent-plane intensity gradient), linearised in a left twist
+``xi = (omega, t)`` (rotation first, Open3D's order): ``T <- exp(xi) T``. Gauss-Newton
+with a small Levenberg damping, so a rank-deficient problem (a plane) stays finite;
+correspondences are nearest neighbours in the target's prebuilt KD-tree within a
+distance. All in the target (camera 0) frame, metres.
+
+:func:`analyse_constraints` normalises the final Gauss-Newton information (points
+centred, rotations scaled by the cloud radius, colour gradients times the voxel) so that
+its eigenvalues are comparable across scenes and scales; a small one names a direction
+the data do not constrain (a plane of one colour: in-plane translation and rotation
+about the normal).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mmpa_bt.registration.prepare import Level
+
+__all__ = ["IcpOutcome", "Constraints", "icp", "evaluate", "analyse_constraints", "twist_to_T"]
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product (faster than np.cross for (N, 3) arrays)."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
+def twist_to_T(xi: np.ndarray) -> np.ndarray:
+    """exp of a twist ``(omega, t)`` (rad, m) as a 4x4 (rotation by Rodrigues, translation as is)."""
+    w, t = xi[:3], xi[3:]
+    theta = float(np.linalg.norm(w))
+    T = np.eye(4)
+    if theta > 1e-12:
+        k = w / theta
+        Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        T[:3, :3] = np.eye(3) + np.sin(theta) * Kx + (1 - np.cos(theta)) * Kx @ Kx
+    T[:3, 3] = t
+    return T
+
+
+@dataclass
+class Correspondences:
+    """Matched pairs at one transform: transformed source points, target indices, residual mask."""
+
+    p: np.ndarray           # (M, 3) source points in the target frame
+    src_index: np.ndarray   # (M,)
+    tgt_index: np.ndarray   # (M,)
+    distance: np.ndarray    # (M,)
+    n_source: int
+
+
+def correspond(src_pts: np.ndarray, tgt: Level, T: np.ndarray, max_distance_m: float) -> Correspondences:
+    P = src_pts @ T[:3, :3].T + T[:3, 3]
+    d, idx = tgt.tree.query(P, k=1, distance_upper_bound=max_distance_m)
+    m = np.isfinite(d)
+    si = np.flatnonzero(m)
+    return Correspondences(p=P[m], src_index=si, tgt_index=idx[m], distance=d[m], n_source=len(src_pts))
+
+
+def evaluate(src: Level, tgt: Level, T: np.ndarray, max_distance_m: float, color_tolerance: float | None = None
+             ) -> tuple[float, float, float | None]:
+    """(fitness, inlier rmse m, colour fitness or None): the fraction of source points with a
+    target point within ``max_distance_m`` (and, coloured, whose colours agree within tolerance)."""
+    c = correspond(src.points, tgt, T, max_distance_m)
+    if c.n_source == 0:
+        return 0.0, 0.0, None
+    fitness = len(c.p) / c.n_source
+    rmse = float(np.sqrt(np.mean(c.distance ** 2))) if len(c.p) else 0.0
+    cfit = None
+    if color_tolerance is not None and src.colors is not None and tgt.colors is not None:
+        dc = np.linalg.norm(src.colors[c.src_index] - tgt.colors[c.tgt_index], axis=1)
+        cfit = float(np.count_nonzero(dc < color_tolerance) / c.n_source)
+    return fitness, rmse, cfit
+
+
+def _jacobians(c: Correspondences, src: Level, tgt: Level, colored: bool
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
+    q = tgt.points[c.tgt_index]
+    n = tgt.normals[c.tgt_index]
+    diff = c.p - q
+    rg = np.einsum("ij,ij->i", diff, n)
+    Jg = np.hstack([_cross(c.p, n), n])
+    if not colored:
+        return Jg, rg, None, None
+    g = tgt.gradient[c.tgt_index]
+    rc = tgt.intensity[c.tgt_index] + np.einsum("ij,ij->i", diff, g) - src.intensity[c.src_index]
+    Jc = np.hstack([_cross(c.p, g), g])
+    return Jg, rg, Jc, rc
+
+
+@dataclass
+class IcpOutcome:
+    """One ICP level's result: transform, iterations run, and the final linear system."""
+
+    T: np.ndarray
+    iterations: int
+    converged_early: bool
+    n_correspondences: int
+    information: np.ndarray        # 6x6, lambda-weighted Gauss-Newton J^T J at the last iterate
+
+
+def icp(src: Level, tgt: Level, T_init: np.ndarray, max_distance_m: float, max_iterations: int, colored: bool,
+        lambda_geometric: float, tolerance: float, min_correspondences: int = 6,
+        weak_eigenvalue: float | None = None) -> IcpOutcome:
+    """Gauss-Newton coloured (or point-to-plane) ICP of ``src`` onto ``tgt`` from ``T_init``.
+
+    The update is solved in normalised coordinates (about the matched points' centroid,
+    rotations scaled by their RMS radius). ``weak_eigenvalue``: when set, update components
+    along eigen-directions of the normalised per-pair information below it are dropped
+    (degeneracy-aware ICP: a flat scene keeps its in-plane pose from the initial estimate).
+    Stops when an update moves less than ``tolerance`` (rad and m) or after
+    ``max_iterations``. Raises ``RuntimeError`` when fewer than ``min_correspondences``
+    pairs are found (the caller turns it into a status)."""
+    T = np.array(T_init, dtype=float)
+    lam = float(lambda_geometric) if colored else 1.0
+    wg, wc = np.sqrt(lam), np.sqrt(max(1.0 - lam, 0.0))
+    A = np.zeros((6, 6))
+    n_corr = 0
+    it = 0
+    early = False
+    for it in range(1, max_iterations + 1):
+        c = correspond(src.points, tgt, T, max_distance_m)
+        n_corr = len(c.p)
+        if n_corr < min_correspondences:
+            raise RuntimeError(f"only {n_corr} correspondences within {max_distance_m * 1000:.1f} mm")
+        Jg, rg, Jc, rc = _jacobians(c, src, tgt, colored)
+        J = wg * Jg
+        r = wg * rg
+        if Jc is not None:
+            J = np.vstack([J, wc * Jc])
+            r = np.concatenate([r, wc * rc])
+        A = J.T @ J
+        b = J.T @ r
+        # normalised twist (omega * L, t + omega x c): S maps it to the plain one
+        centroid = c.p.mean(axis=0)
+        L = float(np.sqrt(np.mean(np.sum((c.p - centroid) ** 2, axis=1)))) or 1.0
+        S = np.eye(6)
+        S[:3, :3] /= L
+        Cx = np.array([[0, -centroid[2], centroid[1]], [centroid[2], 0, -centroid[0]], [-centroid[1], centroid[0], 0]])
+        S[3:, :3] = Cx / L                       # t = t' - omega x c = t' + [c]x omega
+        An = S.T @ A @ S
+        bn = S.T @ b
+        damping = 1e-9 * max(np.trace(An) / 6.0, 1e-12)
+        if weak_eigenvalue is not None:
+            w, V = np.linalg.eigh(An / n_corr)
+            keep = V[:, w >= weak_eigenvalue]
+            xn = -keep @ ((keep.T @ bn) / np.maximum(w[w >= weak_eigenvalue] * n_corr, 1e-18))
+        else:
+            xn = -np.linalg.solve(An + damping * np.eye(6), bn)
+        xi = S @ xn
+        if not np.all(np.isfinite(xi)):
+            raise RuntimeError("ICP update is not finite")
+        T = twist_to_T(xi) @ T
+        if np.max(np.abs(xi)) < tolerance:
+            early = True
+            break
+    return IcpOutcome(T=T, iterations=it, converged_early=early, n_correspondences=n_corr, information=A)
+
+
+@dataclass
+class Constraints:
+    """How well the data constrain the 6 DoF at the estimate.
+
+    ``eigenvalues`` (ascending) of the normalised information (dimensionless, per point);
+    ``weak_directions`` names the eigenvectors below the threshold (target camera frame);
+    ``geometric_min`` the smallest eigenvalue of the geometric part alone.
+    """
+
+    eigenvalues: np.ndarray
+    weak_directions: list[str]
+    geometric_min: float
+    radius_m: float
+
+    @property
+    def degenerate(self) -> bool:
+        return bool(self.weak_directions)
+
+
+def _describe(v: np.ndarray) -> str:
+    rot, trans = v[:3], v[3:]
+    if np.linalg.norm(rot) >= np.linalg.norm(trans):
+        a = rot / np.linalg.norm(rot)
+        return f"rotation about [{a[0]:+.2f}, {a[1]:+.2f}, {a[2]:+.2f}]"
+    a = trans / np.linalg.norm(trans)
+    return f"translation along [{a[0]:+.2f}, {a[1]:+.2f}, {a[2]:+.2f}]"
+
+
+def analyse_constraints(geo: tuple[Level, Level, float], col: tuple[Level, Level, float] | None, T: np.ndarray,
+                        color_weight: float, min_eigenvalue: float) -> Constraints:
+    """Normalised information at ``T``; eigen-directions below ``min_eigenvalue`` are weak.
+
+    ``geo`` and ``col``: (source level, target level, correspondence distance) for the
+    geometric and (None: colourless) the colour part; the geometric part is best taken at
+    a level whose normals are smooth (noise in normals looks like in-plane constraint),
+    the colour part at the finest level (fine print vanishes in coarse voxels).
+    Rows per pair: geometric ``[(p' x n), n]`` and colour ``sqrt(color_weight) * v *
+    [(p' x g), g]`` with ``p' = (p - centroid) / radius`` and ``v`` the colour level's voxel
+    (a colour edge counts as the intensity change per voxel); each part is divided by its
+    number of pairs."""
+    src, tgt, dist = geo
+    c = correspond(src.points, tgt, T, dist)
+    if len(c.p) < 6:
+        return Constraints(np.zeros(6), ["all: fewer than 6 correspondences"], 0.0, 0.0)
+    centroid = c.p.mean(axis=0)
+    radius = float(np.sqrt(np.mean(np.sum((c.p - centroid) ** 2, axis=1)))) or 1.0
+    pn = (c.p - centroid) / radius
+    n = tgt.normals[c.tgt_index]
+    Jg = np.hstack([_cross(pn, n), n])
+    Hg = Jg.T @ Jg / len(pn)
+    H = Hg.copy()
+    if col is not None:
+        cs, ct, cd = col
+        cc = correspond(cs.points, ct, T, cd)
+        if len(cc.p) >= 6 and ct.gradient is not None:
+            pc = (cc.p - centroid) / radius
+            g = ct.gradient[cc.tgt_index] * ct.voxel_m
+            Jc = np.hstack([_cross(pc, g), g])
+            H += color_weight * (Jc.T @ Jc) / len(pc)
+    w, V = np.linalg.eigh(H)
+    weak = [_describe(V[:, i]) for i in range(6) if w[i] < min_eigenvalue]
+    return Constraints(eigenvalues=w, weak_directions=weak, geometric_min=float(np.linalg.eigvalsh(Hg)[0]),
+                       radius_m=radius)

@@ -1,0 +1,1 @@
+"""What an operator edits and what teaching writes: node schemas, task files, bundles."""
