@@ -173,7 +173,7 @@ def _summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 def _run_suite(suite: Suite, progress: Callable[[str], None]) -> dict[str, Any]:
     from mmpa_bt.bench.reg_reference import register_reference
-    from mmpa_bt.registration.pipeline import RegistrationConfig, prepare_reference, register
+    from mmpa_bt.registration import RegistrationConfig, prepare_reference, register
 
     cfg = RegistrationConfig()
     prepared, prepare_s = {}, {}

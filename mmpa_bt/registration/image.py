@@ -13,16 +13,14 @@ OpenCV (``cv2``) is imported lazily.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
+from mmpa_bt.registration.config import RegistrationConfig
 from mmpa_bt.rgbd import RGBDFrame
 
-if TYPE_CHECKING:
-    from mmpa_bt.registration.pipeline import RegistrationConfig
-
-__all__ = ["ImageFeatures", "ImageMatch", "extract_image_features", "estimate_from_images", "kabsch"]
+__all__ = ["ImageFeatures", "ImageMatch", "extract_image_features", "estimate_from_images", "kabsch",
+           "image_stage"]
 
 
 @dataclass
@@ -41,7 +39,7 @@ class ImageFeatures:
         return {"uv": self.uv, "points": self.points, "descriptors": self.descriptors}
 
     @classmethod
-    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> "ImageFeatures":
+    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> ImageFeatures:
         return cls(uv=np.asarray(arrays["uv"], dtype=np.float32), points=np.asarray(arrays["points"], dtype=np.float64),
                    descriptors=np.asarray(arrays["descriptors"], dtype=np.uint8))
 
@@ -56,7 +54,7 @@ class ImageMatch:
     message: str
 
 
-def extract_image_features(frame: RGBDFrame, cfg: "RegistrationConfig") -> ImageFeatures:
+def extract_image_features(frame: RGBDFrame, cfg: RegistrationConfig) -> ImageFeatures:
     """ORB keypoints of ``frame.color`` with a valid depth (median of the 3x3 neighbourhood)."""
     import cv2
 
@@ -66,12 +64,14 @@ def extract_image_features(frame: RGBDFrame, cfg: "RegistrationConfig") -> Image
     valid_mask = ((frame.depth > 0) & np.isfinite(frame.depth)).astype(np.uint8) * 255
     kps, desc = orb.detectAndCompute(grey, valid_mask)
     if desc is None or len(kps) == 0:
-        return ImageFeatures(uv=np.zeros((0, 2), np.float32), points=np.zeros((0, 3)), descriptors=np.zeros((0, 32), np.uint8))
+        return ImageFeatures(uv=np.zeros((0, 2), np.float32), points=np.zeros((0, 3)),
+                             descriptors=np.zeros((0, 32), np.uint8))
     uv = np.array([kp.pt for kp in kps], dtype=np.float32)
     H, W = frame.depth.shape
     ui = np.clip(np.rint(uv[:, 0]).astype(int), 1, W - 2)
     vi = np.clip(np.rint(uv[:, 1]).astype(int), 1, H - 2)
-    patches = np.stack([frame.depth[vi + dv, ui + du] for dv in (-1, 0, 1) for du in (-1, 0, 1)], axis=1).astype(np.float64)
+    patches = np.stack([frame.depth[vi + dv, ui + du] for dv in (-1, 0, 1) for du in (-1, 0, 1)],
+                       axis=1).astype(np.float64)
     patches[~(np.isfinite(patches) & (patches > 0) & (patches <= cfg.max_depth_m))] = np.nan
     with np.errstate(all="ignore"):
         import warnings
@@ -122,7 +122,7 @@ def _match(src: ImageFeatures, tgt: ImageFeatures, ratio: float) -> np.ndarray:
     return np.asarray(pairs, dtype=int).reshape(-1, 2)
 
 
-def estimate_from_images(src: ImageFeatures, tgt: ImageFeatures, cfg: "RegistrationConfig", inlier_m: float,
+def estimate_from_images(src: ImageFeatures, tgt: ImageFeatures, cfg: RegistrationConfig, inlier_m: float,
                          rng: np.random.Generator) -> ImageMatch:
     """Seeded RANSAC rigid estimate from matched 3D keypoints; None with a message when unreliable."""
     pairs = _match(src, tgt, cfg.orb_ratio)
@@ -151,3 +151,15 @@ def estimate_from_images(src: ImageFeatures, tgt: ImageFeatures, cfg: "Registrat
             break
         T = kabsch(P[inl], Q[inl])
     return ImageMatch(T, n, int(inl.sum()), "ok")
+
+
+def image_stage(source: RGBDFrame, target: ImageFeatures, cfg: RegistrationConfig, inlier_m: float
+                ) -> tuple[np.ndarray | None, str]:
+    """The global stage from images: ORB features of the ``source`` frame matched against the
+    reference frame's (``target``), RANSAC with inlier distance ``inlier_m`` (m) seeded by ``cfg.seed``.
+
+    (``T_target_source`` or None, a note for the failure text)."""
+    feats = extract_image_features(source, cfg)
+    match = estimate_from_images(feats, target, cfg, inlier_m, np.random.default_rng(cfg.seed))
+    return match.T_target_source, (match.message if match.T_target_source is None
+                                   else f"{match.inliers} inliers of {match.matches} matches")

@@ -1,7 +1,7 @@
 """Registration inputs made ready once: voxel levels, normals, colour gradients, FPFH, KD-trees.
 
 A :class:`PreparedReference` is the taught cloud (target, camera 0 frame) prepared for
-:func:`mmpa_bt.registration.pipeline.register`: one :class:`Level` per ICP voxel size (points,
+:func:`~mmpa_bt.registration.pipeline.register`: one :class:`Level` per ICP voxel size (points,
 normals oriented toward the camera centre, grey intensity and its tangent-plane gradient
 (Park et al. 2017), a scipy ``cKDTree``), FPFH features at the global voxel, and, when the
 reference RGB-D frame is known, its ORB keypoints lifted to 3D (:mod:`mmpa_bt.registration.image`).
@@ -21,18 +21,17 @@ import hashlib
 import json
 import time
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
-from mmpa_bt.rgbd import RGBDFrame
+from mmpa_bt.registration.config import RegistrationConfig
+from mmpa_bt.registration.image import ImageFeatures, extract_image_features
+from mmpa_bt.rgbd import RGBDFrame, frame_points
 
-if TYPE_CHECKING:
-    from mmpa_bt.registration.image import ImageFeatures
-    from mmpa_bt.registration.pipeline import RegistrationConfig
-
-__all__ = ["Level", "PreparedReference", "CleanCloud", "clean_cloud", "derive_voxel_m", "level_from_points",
-           "prepare_reference", "config_fingerprint", "PREPARE_VERSION"]
+__all__ = ["Level", "PreparedReference", "CleanCloud", "as_points", "clean_cloud", "derive_voxel_m",
+           "level_from_points", "fpfh_of", "geometric_planarity", "prepare_reference", "config_fingerprint",
+           "PREPARE_VERSION"]
 
 #: bump when the prepared content changes meaning (invalidates on-disk caches)
 PREPARE_VERSION = 1
@@ -94,7 +93,7 @@ class PreparedReference:
     levels: list[Level]
     global_level: Level
     fpfh: np.ndarray
-    image: "ImageFeatures | None"
+    image: ImageFeatures | None
     colored: bool
     n_points: int
     fingerprint: str
@@ -143,10 +142,8 @@ class PreparedReference:
         return out
 
     @classmethod
-    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> "PreparedReference":
+    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> PreparedReference:
         """Rebuild from :meth:`to_arrays` output; ``ValueError`` when the content is not one."""
-        from mmpa_bt.registration.image import ImageFeatures
-
         try:
             meta = json.loads(bytes(np.asarray(arrays["meta"], dtype=np.uint8)).decode())
             if meta.get("version") != PREPARE_VERSION:
@@ -174,6 +171,24 @@ class PreparedReference:
 # --------------------------------------------------------------------------- helpers
 
 
+def as_points(x: Any, name: str, cfg: RegistrationConfig,
+              stride: int = 1) -> tuple[np.ndarray, np.ndarray | None]:
+    """RGBDFrame or Open3D cloud -> (points (N, 3), colours (N, 3) or None), in its camera frame (m).
+
+    A wrong type raises ``ValueError`` naming ``name``; so does a malformed frame (image sizes
+    not matching its intrinsics)."""
+    import open3d as o3d
+
+    if isinstance(x, RGBDFrame):
+        pts, cols = frame_points(x, stride=stride)
+        return pts, cols
+    if isinstance(x, o3d.geometry.PointCloud):
+        pts = np.asarray(x.points)
+        cols = np.asarray(x.colors) if x.has_colors() and len(x.colors) == len(x.points) else None
+        return pts, cols
+    raise ValueError(f"{name}: expected RGBDFrame or open3d.geometry.PointCloud, got {type(x).__name__}")
+
+
 def clean_cloud(points: np.ndarray, colors: np.ndarray | None, max_depth_m: float) -> CleanCloud:
     """Keep finite points with ``0 < z <= max_depth_m``; colours clipped to [0, 1]."""
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -197,7 +212,7 @@ def median_spacing_m(points: np.ndarray, sample: int = 2000, seed: int = 0) -> f
     return float(np.median(d[:, 1]))
 
 
-def derive_voxel_m(points: np.ndarray, cfg: "RegistrationConfig") -> tuple[float, float]:
+def derive_voxel_m(points: np.ndarray, cfg: RegistrationConfig) -> tuple[float, float]:
     """(finest voxel, median depth) for a cloud: ``cfg.voxel_m`` or
     ``max(voxel_per_depth * median_z, min_spacing_factor * spacing)``."""
     median_z = float(np.median(points[:, 2])) if len(points) else 0.0
@@ -207,7 +222,8 @@ def derive_voxel_m(points: np.ndarray, cfg: "RegistrationConfig") -> tuple[float
     return max(cfg.voxel_per_depth * median_z, cfg.min_spacing_factor * spacing, 1e-4), median_z
 
 
-def voxel_downsample(points: np.ndarray, colors: np.ndarray | None, voxel_m: float) -> tuple[np.ndarray, np.ndarray | None]:
+def voxel_downsample(points: np.ndarray, colors: np.ndarray | None,
+                     voxel_m: float) -> tuple[np.ndarray, np.ndarray | None]:
     """Voxel-grid average of points (and colours) with Open3D."""
     import open3d as o3d
 
@@ -262,7 +278,7 @@ def color_gradients(level: Level, k: int = 12) -> np.ndarray:
     return ga[:, None] * u + gb[:, None] * v
 
 
-def level_from_points(points: np.ndarray, colors: np.ndarray | None, voxel_m: float, cfg: "RegistrationConfig",
+def level_from_points(points: np.ndarray, colors: np.ndarray | None, voxel_m: float, cfg: RegistrationConfig,
                       *, normals: bool, gradients: bool, max_points: int | None = None,
                       rng: np.random.Generator | None = None) -> Level:
     """Downsample to ``voxel_m``, optionally cap (seeded), normals, intensity, gradients."""
@@ -280,7 +296,7 @@ def level_from_points(points: np.ndarray, colors: np.ndarray | None, voxel_m: fl
     return lv
 
 
-def fpfh_of(level: Level, cfg: "RegistrationConfig") -> np.ndarray:
+def fpfh_of(level: Level, cfg: RegistrationConfig) -> np.ndarray:
     """FPFH (33 x N) of a level with normals."""
     import open3d as o3d
 
@@ -292,9 +308,21 @@ def fpfh_of(level: Level, cfg: "RegistrationConfig") -> np.ndarray:
     return np.asarray(f.data)
 
 
-def config_fingerprint(cfg: "RegistrationConfig") -> str:
+def geometric_planarity(lv: Level) -> float:
+    """Smallest normalised eigenvalue of a level's own geometric (point-to-plane) information
+    (0 for a plane; about 0.05-0.1 for a cluttered workbench)."""
+    if lv.normals is None or len(lv) < 6:
+        return 0.0
+    c = lv.points.mean(axis=0)
+    radius = float(np.sqrt(np.mean(np.sum((lv.points - c) ** 2, axis=1)))) or 1.0
+    J = np.hstack([np.cross((lv.points - c) / radius, lv.normals), lv.normals])
+    return float(np.linalg.eigvalsh(J.T @ J / len(J))[0])
+
+
+def config_fingerprint(cfg: RegistrationConfig) -> str:
     """Hash of the configuration fields that change what :func:`prepare_reference` builds."""
-    keys = ("max_depth_m", "min_points", "voxel_m", "voxel_per_depth", "min_spacing_factor", "level_factors", "global_voxel_factor",
+    keys = ("max_depth_m", "min_points", "voxel_m", "voxel_per_depth", "min_spacing_factor", "level_factors",
+            "global_voxel_factor",
             "normal_radius_factor", "normal_max_nn", "fpfh_radius_factor", "fpfh_max_nn", "colored",
             "image_features", "orb_features", "seed")
     blob = json.dumps({k: getattr(cfg, k) for k in keys} | {"version": PREPARE_VERSION}, sort_keys=True)
@@ -304,7 +332,7 @@ def config_fingerprint(cfg: "RegistrationConfig") -> str:
 # --------------------------------------------------------------------------- entry point
 
 
-def prepare_reference(reference: Any, config: "RegistrationConfig | None" = None,
+def prepare_reference(reference: Any, config: RegistrationConfig | None = None,
                       frame: RGBDFrame | None = None) -> PreparedReference:
     """Prepare the taught reference (target) once.
 
@@ -313,8 +341,6 @@ def prepare_reference(reference: Any, config: "RegistrationConfig | None" = None
     image-feature global stage). Raises ``ValueError`` when the reference has too few
     usable points (a reference that cannot be registered against is a bad bundle).
     """
-    from mmpa_bt.registration.pipeline import RegistrationConfig, as_points, geometric_planarity
-
     cfg = config if config is not None else RegistrationConfig()
     t0 = time.perf_counter()
     if isinstance(reference, RGBDFrame):
@@ -332,8 +358,6 @@ def prepare_reference(reference: Any, config: "RegistrationConfig | None" = None
     fpfh = fpfh_of(g, cfg) if len(g) >= 3 else np.zeros((33, 0))
     image = None
     if frame is not None and cfg.image_features:
-        from mmpa_bt.registration.image import extract_image_features
-
         image = extract_image_features(frame, cfg)
     for lv in levels:
         _ = lv.tree

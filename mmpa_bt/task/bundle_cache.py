@@ -22,15 +22,14 @@ import numpy as np
 
 if TYPE_CHECKING:
     from mmpa_bt.task.bundle import Bundle
-    from mmpa_bt.registration.pipeline import RegistrationConfig
-    from mmpa_bt.registration.prepare import PreparedReference
+    from mmpa_bt.registration import PreparedReference, RegistrationConfig
 
 __all__ = ["prepared_reference_for", "cache_path", "load_cached", "save_cached"]
 
 
 def _key(bundle: "Bundle", cfg: "RegistrationConfig") -> str | None:
     from mmpa_bt.task.bundle import REFERENCE, REFERENCE_FRAME
-    from mmpa_bt.registration.prepare import config_fingerprint
+    from mmpa_bt.registration import config_fingerprint
 
     shas = bundle.file_sha256 or {}
     if REFERENCE not in shas:
@@ -51,7 +50,7 @@ def cache_path(bundle: "Bundle", cfg: "RegistrationConfig") -> Path | None:
 
 def load_cached(path: Path, fingerprint: str) -> "PreparedReference | None":
     """The cached reference, or None when missing, corrupted (checksum) or made otherwise."""
-    from mmpa_bt.registration.prepare import PreparedReference
+    from mmpa_bt.registration import PreparedReference
 
     side = path.with_name(path.name + ".sha256")
     try:
@@ -96,8 +95,7 @@ def save_cached(prep: "PreparedReference", path: Path) -> bool:
 
 def prepared_reference_for(bundle: "Bundle", config: "RegistrationConfig | None" = None) -> "PreparedReference":
     """The bundle's prepared reference (cached on disk when the bundle was loaded from one)."""
-    from mmpa_bt.registration.pipeline import RegistrationConfig, prepare_reference
-    from mmpa_bt.registration.prepare import config_fingerprint
+    from mmpa_bt.registration import RegistrationConfig, config_fingerprint, prepare_reference
 
     cfg = config if config is not None else RegistrationConfig()
     path = cache_path(bundle, cfg)

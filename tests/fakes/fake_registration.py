@@ -16,7 +16,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from mmpa_bt.geometry import inv_T
-from mmpa_bt.registration.pipeline import RegistrationResult
+from mmpa_bt.registration import RegistrationResult
 
 
 @dataclass

@@ -11,9 +11,9 @@ import yaml
 
 o3d = pytest.importorskip("open3d")
 
-import mmpa_bt.registration.prepare as registration_prepare  # noqa: E402
+import mmpa_bt.registration as registration  # noqa: E402
 from mmpa_bt.task.bundle import CACHE_DIR, REFERENCE_FRAME, BundleError, load_bundle, save_bundle, verify_bundle  # noqa: E402
-from mmpa_bt.registration.pipeline import RegistrationConfig, register  # noqa: E402
+from mmpa_bt.registration import RegistrationConfig, register  # noqa: E402
 from mmpa_bt.task.bundle_cache import cache_path, prepared_reference_for  # noqa: E402
 from mmpa_bt.rgbd import Intrinsics, RGBDFrame, frame_to_cloud  # noqa: E402
 from tests.fakes.fake_bundle import make_bundle  # noqa: E402
@@ -78,7 +78,7 @@ def test_prepared_reference_is_cached_and_reused(bundle_dir: Path, monkeypatch) 
     def no_prepare(*args, **kwargs):
         raise AssertionError("prepared again although the cache is valid")
 
-    monkeypatch.setattr(registration_prepare, "prepare_reference", no_prepare)
+    monkeypatch.setattr(registration, "prepare_reference", no_prepare)
     second = prepared_reference_for(load_bundle(bundle_dir), cfg)
     for a, b in zip(first.levels, second.levels):
         np.testing.assert_array_equal(a.points, b.points)

@@ -16,7 +16,7 @@ import pytest
 o3d = pytest.importorskip("open3d")
 
 from mmpa_bt.geometry import E_R, E_t, T_from_xyz_quat, T_from_xyzrpy, inv_T, make_T, rotation_angle_deg, transform_points  # noqa: E402
-from mmpa_bt.registration.pipeline import STAGES, RegistrationConfig, RegistrationResult, prepare_reference, register  # noqa: E402
+from mmpa_bt.registration import STAGES, RegistrationConfig, RegistrationResult, prepare_reference, register  # noqa: E402
 from mmpa_bt.rgbd import Intrinsics, RGBDFrame, frame_to_cloud  # noqa: E402
 from tests.paths import SHARED_DATA
 
@@ -334,17 +334,17 @@ def test_low_fitness_keeps_estimate_but_is_not_converged(workbench):
 
 def test_icp_error_is_a_status(workbench, monkeypatch):
     """ICP finding nothing at a finer level (e.g. the source vanished): a failed result with the reason."""
-    import mmpa_bt.registration.icp as registration_icp
+    import mmpa_bt.registration.refine as registration_refine   # where the ICP levels are run
 
     source, target, _ = workbench
-    real_icp = registration_icp.icp
+    real_icp = registration_refine.icp
 
     def failing_fine_icp(src, tgt, *args, **kwargs):
         if tgt.voxel_m < 0.01:
             raise RuntimeError("\x1b[1;31monly 0 correspondences within 9.0 mm\x1b[0;m")
         return real_icp(src, tgt, *args, **kwargs)
 
-    monkeypatch.setattr(registration_icp, "icp", failing_fine_icp)
+    monkeypatch.setattr(registration_refine, "icp", failing_fine_icp)
     result = register(source, target, config=RegistrationConfig(frame_stride=2))
     assert not result.converged
     assert result.failure.startswith("ICP failed at voxel")

@@ -1,4 +1,4 @@
-"""Corroboration of low-overlap registrations (mmpa_bt.registration.pipeline, issue 4).
+"""Corroboration of low-overlap registrations (mmpa_bt.registration.corroborate).
 
 A partial view (the base turned by 25-35 deg on Site 2') can be fitted well in the wrong
 place. Below ``confident_overlap`` a pose is kept only when two independent methods
@@ -14,14 +14,20 @@ import pytest
 o3d = pytest.importorskip("open3d")
 
 from mmpa_bt.geometry import E_t, T_from_xyzrpy, inv_T  # noqa: E402
-from mmpa_bt.registration.pipeline import RegistrationConfig, _corroborated, register  # noqa: E402
+from mmpa_bt.registration import Candidate, Method, RegistrationConfig, register  # noqa: E402
+from mmpa_bt.registration.corroborate import corroborated  # noqa: E402
 from tests.unit.core.test_registration import _assert_accurate, workbench  # noqa: E402,F401  (fixture)
 
 POINTS = np.random.default_rng(0).uniform(-0.3, 0.3, (500, 3)) + [0.0, 0.0, 0.9]
 
 
+def _candidate(name):
+    method, _, retry = name.partition("#")
+    return Candidate(Method(method), int(retry or 0))
+
+
 def _refined(**poses):
-    return {name: (T_from_xyzrpy(xyzrpy), None) for name, xyzrpy in poses.items()}
+    return {_candidate(name): (T_from_xyzrpy(xyzrpy), None) for name, xyzrpy in poses.items()}
 
 
 def _overlap(_T):
@@ -30,33 +36,33 @@ def _overlap(_T):
 
 def test_two_methods_that_agree_corroborate_each_other():
     refined = _refined(fgr=[0.10, 0, 0, 0, 0, 20], image=[0.1005, 0, 0, 0, 0, 20.05], init=[0, 0, 0, 0, 0, 0])
-    chosen, groups = _corroborated(refined, POINTS, 0.005, _overlap)
-    assert chosen in ("fgr", "image")
+    chosen, groups = corroborated(refined, POINTS, 0.005, _overlap)
+    assert chosen.name in ("fgr", "image")
     assert groups == ["fgr", "image"]
 
 
 def test_seeds_of_one_method_are_not_a_second_opinion():
     refined = _refined(**{"fgr": [0.3, 0, 0, 0, 0, 5], "fgr#1": [0.3, 0, 0, 0, 0, 5], "init": [0, 0, 0, 0, 0, 0]})
-    assert _corroborated(refined, POINTS, 0.005, _overlap) == (None, [])
+    assert corroborated(refined, POINTS, 0.005, _overlap) == (None, [])
 
 
 def test_disagreeing_methods_corroborate_nothing():
     refined = _refined(fgr=[0.3, 0, 0, 0, 0, 5], image=[0.1, 0, 0, 0, 0, 20], init=[0, 0, 0, 0, 0, 0])
-    assert _corroborated(refined, POINTS, 0.005, _overlap) == (None, [])
+    assert corroborated(refined, POINTS, 0.005, _overlap) == (None, [])
 
 
 def test_a_rotation_that_moves_the_points_is_a_disagreement():
     # same translation, 2 deg apart: points 0.9 m away move by ~3 cm
     refined = _refined(fgr=[0.1, 0, 0, 0, 0, 20], image=[0.1, 0, 0, 0, 2, 20])
-    assert _corroborated(refined, POINTS, 0.005, _overlap) == (None, [])
+    assert corroborated(refined, POINTS, 0.005, _overlap) == (None, [])
 
 
 def test_the_corroborated_pose_with_the_best_overlap_wins():
     refined = _refined(fgr=[0.1, 0, 0, 0, 0, 20], image=[0.1, 0, 0, 0, 0, 20], init=[0.5, 0, 0, 0, 0, 0],
                        **{"fgr#1": [0.5, 0, 0, 0, 0, 0]})
     overlaps = {0.1: 0.25, 0.5: 0.4}
-    chosen, groups = _corroborated(refined, POINTS, 0.005, lambda T: overlaps[round(float(T[0, 3]), 1)])
-    assert chosen in ("init", "fgr#1") and groups == ["fgr", "init"]
+    chosen, groups = corroborated(refined, POINTS, 0.005, lambda T: overlaps[round(float(T[0, 3]), 1)])
+    assert chosen.name in ("init", "fgr#1") and groups == ["fgr", "init"]
 
 
 def test_forced_corroboration_on_a_good_pair_is_accurate(workbench):  # noqa: F811
@@ -94,7 +100,7 @@ def site2p_views():
     from drivers.sim.config import load_world_config
     from drivers.sim.world import SimWorld
     from mmpa_bt.app.demos import look_at_T_map_camera
-    from mmpa_bt.registration.pipeline import prepare_reference
+    from mmpa_bt.registration import prepare_reference
     from mmpa_bt.rgbd import frame_to_cloud
 
     world = SimWorld(load_world_config("site2p"))

@@ -16,7 +16,7 @@ import pytest
 o3d = pytest.importorskip("open3d")
 
 from mmpa_bt.geometry import E_R, E_t, T_from_xyzrpy, inv_T, make_T  # noqa: E402
-from mmpa_bt.registration.pipeline import RegistrationConfig, prepare_reference, register  # noqa: E402
+from mmpa_bt.registration import RegistrationConfig, prepare_reference, register  # noqa: E402
 from mmpa_bt.rgbd import Intrinsics, RGBDFrame  # noqa: E402
 
 
