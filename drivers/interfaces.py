@@ -6,9 +6,9 @@ Frames and units: joints in radians, times in seconds, ``T_base_tcp`` in the arm
 frame, ``T_map_mobile`` in the map frame, metres.
 
 Errors: a request that the driver refuses or cannot carry out raises
-``DriverError(code, message)``; a request that gets no reply in time raises
-``DriverError("TIMEOUT", ...)``; a driver whose liveliness token is gone reports
-``is_alive() == False`` and its requests raise ``DriverError("DRIVER_LOST", ...)``.
+``DriverError(code, message)`` (``code`` an ``ErrorCode``); a request that gets no reply
+in time raises ``DriverError(ErrorCode.TIMEOUT, ...)``; a driver whose liveliness token is
+gone reports ``is_alive() == False`` and its requests raise ``DriverError(ErrorCode.DRIVER_LOST, ...)``.
 
 ``TeachableArmClient`` extends ``ArmClient`` additively (controller IK, linear moves,
 freedrive, path recording) for real arms such as drivers.ur; code that needs only an
@@ -25,14 +25,17 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from mmpa_bt.errors import DriverFault
 from mmpa_bt.path import TaughtPath
+from mmpa_bt.reasons import ErrorCode
 from mmpa_bt.rgbd import RGBDFrame
 
 
-class DriverError(Exception):
-    """A driver refused or failed a request. ``code`` is a reason code (mmpa_bt.reasons)."""
+class DriverError(DriverFault):
+    """A driver refused or failed a request. ``code`` is an ``ErrorCode`` (mmpa_bt.reasons)
+    or, from a far side, its plain string; both compare equal to the string."""
 
-    def __init__(self, code: str, message: str):
+    def __init__(self, code: ErrorCode | str, message: str):
         super().__init__(f"{code}: {message}")
         self.code = code
         self.message = message

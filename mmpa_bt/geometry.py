@@ -1,4 +1,4 @@
-"""SE(3) helpers and the paper's pose-error metrics.
+"""SE(3) helpers, the one rigid-transform check and the paper's pose-error metrics.
 
 Conventions (DESIGN.md §3): a transform is a 4x4 float array named ``T_<to>_<from>``
 so that ``p_to = T_to_from @ p_from``. Translations are metres. Human-facing
@@ -17,6 +17,7 @@ from scipy.spatial.transform import Rotation
 __all__ = [
     "make_T",
     "inv_T",
+    "as_rigid",
     "is_rigid",
     "T_from_xyzrpy",
     "xyzrpy_from_T",
@@ -50,17 +51,37 @@ def inv_T(T: np.ndarray) -> np.ndarray:
     return out
 
 
-def is_rigid(T: np.ndarray, tol: float = 1e-6) -> bool:
-    """True when ``T`` is a finite 4x4 rigid transform (orthonormal, det +1)."""
-    T = np.asarray(T, dtype=float)
-    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
-        return False
+def _rigid_problem(T: np.ndarray, tol: float, row_tol: float | None) -> str | None:
+    """What keeps the float array ``T`` from being a finite 4x4 rigid transform, or None."""
+    if T.shape != (4, 4):
+        return f"must be 4x4, got shape {T.shape}"
+    if not np.all(np.isfinite(T)):
+        return "must be finite (contains NaN or inf)"
     R = T[:3, :3]
-    return (
-        np.allclose(R @ R.T, np.eye(3), atol=tol)
-        and abs(np.linalg.det(R) - 1.0) < tol
-        and np.allclose(T[3], [0, 0, 0, 1], atol=tol)
-    )
+    if (not np.allclose(R @ R.T, np.eye(3), atol=tol) or abs(np.linalg.det(R) - 1.0) > tol
+            or not np.allclose(T[3], [0.0, 0.0, 0.0, 1.0], atol=tol if row_tol is None else row_tol)):
+        return "is not a rigid transform (rotation not orthonormal or bottom row not 0 0 0 1)"
+    return None
+
+
+def as_rigid(T: np.ndarray, name: str = "T", tol: float = 1e-6, row_tol: float | None = None) -> np.ndarray:
+    """``T`` as a float array after checking that it is a finite 4x4 rigid transform.
+
+    Rigid: ``R @ R.T`` is the identity and ``det(R)`` is 1 within ``tol`` (dimensionless),
+    and the bottom row is ``0 0 0 1`` within ``row_tol`` (default ``tol``); ``np.allclose``
+    with its default relative tolerance. Raises ValueError naming ``name`` (e.g. ``"dT_C is
+    not a rigid transform (...)"``). No copy when ``T`` is already a float array.
+    """
+    arr = np.asarray(T, dtype=float)
+    problem = _rigid_problem(arr, tol, row_tol)
+    if problem is not None:
+        raise ValueError(f"{name} {problem}")
+    return arr
+
+
+def is_rigid(T: np.ndarray, tol: float = 1e-6, row_tol: float | None = None) -> bool:
+    """True when ``T`` is a finite 4x4 rigid transform: the check of :func:`as_rigid`."""
+    return _rigid_problem(np.asarray(T, dtype=float), tol, row_tol) is None
 
 
 def T_from_xyzrpy(v: Sequence[float]) -> np.ndarray:

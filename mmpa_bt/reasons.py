@@ -1,6 +1,10 @@
-"""Failure reasons: named codes that flow through the blackboard into the report.
+"""Failure reasons of the tree and error codes of bus replies: one vocabulary.
 
-DESIGN.md §5 lists the codes. Two are added here (see the issue note):
+``Reason``: named codes that flow through the blackboard into the report.
+``ErrorCode``: the ``code`` of a driver's error reply (and of ``DriverError``); the bus's
+own codes plus the reason codes that drivers reply with.
+
+DESIGN.md §5 lists the codes. Two are added here:
 ``IPE_REGISTRATION_FAILED`` (the taught scene was not recognised in the capture:
 low fitness, too few points) and ``SENSOR_FAULT`` (the camera returned no usable
 data, e.g. an empty cloud). Both are fatal for the IPE retry: moving again without
@@ -9,7 +13,7 @@ a new estimate would capture the same view.
 
 from __future__ import annotations
 
-from enum import Enum
+from enum import Enum, StrEnum
 
 
 class Reason(str, Enum):
@@ -24,6 +28,24 @@ class Reason(str, Enum):
     DRIVER_LOST = "DRIVER_LOST"
     TIMEOUT = "TIMEOUT"
     CANCELLED = "CANCELLED"
+
+
+class ErrorCode(StrEnum):
+    """Code of an error reply on the bus and of ``DriverError``. A ``StrEnum``: a member
+    equals, formats and serialises (JSON) as its plain string, so the wire format is the
+    string and code that compares codes with strings keeps working."""
+
+    # the bus itself
+    BAD_REQUEST = "BAD_REQUEST"        # the request was malformed; the driver did nothing
+    BAD_REPLY = "BAD_REPLY"            # the reply was malformed (client side)
+    DRIVER_ERROR = "DRIVER_ERROR"      # the driver raised an unexpected exception
+    TIMEOUT = "TIMEOUT"                # no reply in time
+    DRIVER_LOST = "DRIVER_LOST"        # the driver's liveliness token is gone
+    NOT_SUPPORTED = "NOT_SUPPORTED"    # the served driver does not implement this method
+    # reason codes that drivers reply with (the same strings as ``Reason``)
+    EXECUTION_FAULT = "EXECUTION_FAULT"   # arm: a motion was refused or failed
+    NAV_FAILED = "NAV_FAILED"             # base: a navigation was refused or failed
+    SENSOR_FAULT = "SENSOR_FAULT"         # camera: no usable frame
 
 
 #: Reasons that the ``retry`` node may retry. Every other reason ends the retry at once.

@@ -7,7 +7,7 @@ version: 1
 # Key prefix on the bus: mmpa/<robot_id>/...
 robot_id: sim
 
-# Scene (drivers/sim/scene.py): workbench | site1 | site2 | A.0 | A.1 | A.2 | A.3 |
+# Scene (drivers/sim/scene/): workbench | site1 | site2 | A.0 | A.1 | A.2 | A.3 |
 # B.0 | B.1 | B.2 | B.3 | mesh (then give mesh: {path, T_map_mesh, scale, add_floor,
 # default_rgb} and demo:). See configs/sim/README.md.
 scene: workbench

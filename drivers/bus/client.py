@@ -11,12 +11,13 @@ import numpy as np
 from drivers.bus import messages, session as bus
 from drivers.interfaces import ArmState, DriverError, MotionStatus
 from mmpa_bt.path import TaughtPath
+from mmpa_bt.reasons import ErrorCode
 from mmpa_bt.rgbd import RGBDFrame
 
 
 class _ZenohDriverClient:
     """Common part: requests to ``mmpa/<robot>/<driver>/<method>`` guarded by the driver's
-    liveliness token. Not alive -> ``DriverError("DRIVER_LOST")``; a TIMEOUT while the
+    liveliness token. Not alive -> ``DriverError(ErrorCode.DRIVER_LOST)``; a TIMEOUT while the
     token disappeared is reported as DRIVER_LOST too."""
 
     driver: str = ""
@@ -39,8 +40,8 @@ class _ZenohDriverClient:
         return messages.key(self.robot_id, self.driver, method)
 
     def _lost(self) -> DriverError:
-        return DriverError("DRIVER_LOST", f"{self.driver} driver of robot {self.robot_id!r} is not "
-                                          f"alive (no liveliness token at {self.alive_key})")
+        return DriverError(ErrorCode.DRIVER_LOST, f"{self.driver} driver of robot {self.robot_id!r} is not "
+                                                  f"alive (no liveliness token at {self.alive_key})")
 
     def _call(self, method: str, fields: dict | None = None, binary: bool = False):
         if not self._watcher.alive:
@@ -49,16 +50,16 @@ class _ZenohDriverClient:
         try:
             return call(self._session, self._key(method), fields, self.timeout_s)
         except DriverError as exc:
-            if exc.code == "TIMEOUT" and not self._watcher.alive:
+            if exc.code == ErrorCode.TIMEOUT and not self._watcher.alive:
                 raise self._lost() from exc
             raise
 
     def _decode(self, fn, reply):
-        """Decode reply fields; a malformed reply raises DriverError("BAD_REPLY")."""
+        """Decode reply fields; a malformed reply raises DriverError(ErrorCode.BAD_REPLY)."""
         try:
             return fn(reply)
         except messages.ProtocolError as exc:
-            raise DriverError("BAD_REPLY", f"{self.driver} reply: {exc}") from None
+            raise DriverError(ErrorCode.BAD_REPLY, f"{self.driver} reply: {exc}") from None
 
     def close(self) -> None:
         """Stop watching the driver's token (the session stays open)."""
@@ -73,7 +74,7 @@ class _ZenohDriverClient:
 
 class ZenohArmClient(_ZenohDriverClient):
     """``TeachableArmClient`` over the bus (the teaching methods raise
-    ``DriverError("NOT_SUPPORTED")`` when the served arm lacks them)."""
+    ``DriverError(ErrorCode.NOT_SUPPORTED)`` when the served arm lacks them)."""
 
     driver = "arm"
 
@@ -84,7 +85,7 @@ class ZenohArmClient(_ZenohDriverClient):
         try:
             fields = messages.move_joints_request(q_waypoints, t_s)
         except messages.ProtocolError as exc:
-            raise DriverError("BAD_REQUEST", f"move_joints: {exc}") from None
+            raise DriverError(ErrorCode.BAD_REQUEST, f"move_joints: {exc}") from None
         reply = self._call("move_joints", fields)
         return self._decode(lambda r: messages.get_str(r, "motion_id"), reply)
 
@@ -99,7 +100,7 @@ class ZenohArmClient(_ZenohDriverClient):
         try:
             return make(*args)
         except messages.ProtocolError as exc:
-            raise DriverError("BAD_REQUEST", f"{method}: {exc}") from None
+            raise DriverError(ErrorCode.BAD_REQUEST, f"{method}: {exc}") from None
 
     def ik(self, T_base_tcp: np.ndarray, q_seed: np.ndarray) -> np.ndarray | None:
         fields = self._request("ik", messages.ik_request, T_base_tcp, q_seed)
@@ -113,7 +114,7 @@ class ZenohArmClient(_ZenohDriverClient):
 
     def set_freedrive(self, on: bool) -> None:
         if not isinstance(on, bool):
-            raise DriverError("BAD_REQUEST", f"set_freedrive: on must be true or false, got {on!r}")
+            raise DriverError(ErrorCode.BAD_REQUEST, f"set_freedrive: on must be true or false, got {on!r}")
         self._call("set_freedrive", {"on": on})
 
     def start_recording(self, rate_hz: float | None = None) -> None:
@@ -134,7 +135,7 @@ class ZenohCameraClient(_ZenohDriverClient):
         try:
             return messages.decode_rgbd(data)
         except ValueError as exc:
-            raise DriverError("BAD_REPLY", f"camera capture: {exc}") from None
+            raise DriverError(ErrorCode.BAD_REPLY, f"camera capture: {exc}") from None
 
 
 class ZenohBaseClient(_ZenohDriverClient):
@@ -146,7 +147,7 @@ class ZenohBaseClient(_ZenohDriverClient):
         try:
             fields = messages.navigate_request(T_map_mobile)
         except messages.ProtocolError as exc:
-            raise DriverError("BAD_REQUEST", f"navigate: {exc}") from None
+            raise DriverError(ErrorCode.BAD_REQUEST, f"navigate: {exc}") from None
         reply = self._call("navigate", fields)
         return self._decode(lambda r: messages.get_str(r, "nav_id"), reply)
 

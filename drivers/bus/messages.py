@@ -17,7 +17,7 @@ Numpy arrays travel as nested lists of numbers; NaN and infinity are never valid
 (``allow_nan=False`` on both sides). A malformed request (bad JSON, wrong schema
 version, missing field, wrong shape, non-finite number) raises :class:`ProtocolError`,
 which the server turns into an error reply with code ``BAD_REQUEST``; a malformed reply
-makes the client raise ``DriverError("BAD_REPLY", ...)``.
+makes the client raise ``DriverError(ErrorCode.BAD_REPLY, ...)``.
 
 Per-method messages (frames and units as in :mod:`drivers.interfaces`):
 
@@ -69,7 +69,9 @@ from typing import Any
 import numpy as np
 
 from drivers.interfaces import ArmState, DriverError, MotionState, MotionStatus
+from mmpa_bt.errors import DriverFault
 from mmpa_bt.geometry import is_rigid
+from mmpa_bt.reasons import ErrorCode
 from mmpa_bt.rgbd import Intrinsics, RGBDFrame
 
 SCHEMA_VERSION = 1
@@ -85,21 +87,13 @@ METHODS: dict[str, tuple[str, ...]] = {
     "base": ("navigate", "navigation_status", "cancel", "pose"),
 }
 
-# Error codes of the bus itself (drivers add reason codes from mmpa_bt.reasons).
-BAD_REQUEST = "BAD_REQUEST"      # the request was malformed; the driver did nothing
-BAD_REPLY = "BAD_REPLY"          # the reply was malformed (client side)
-DRIVER_ERROR = "DRIVER_ERROR"    # the driver raised an unexpected exception
-TIMEOUT = "TIMEOUT"              # no reply in time
-DRIVER_LOST = "DRIVER_LOST"      # the driver's liveliness token is gone
-NOT_SUPPORTED = "NOT_SUPPORTED"  # the served driver does not implement this method
-
 #: Tolerance for the rigidity check of transforms in messages.
 RIGID_TOL = 1e-6
 
 _CHUNK_RE = re.compile(r"^[A-Za-z0-9_.\-]+$")
 
 
-class ProtocolError(ValueError):
+class ProtocolError(DriverFault, ValueError):
     """A message does not follow the protocol; the text names the field and the problem."""
 
 
@@ -217,7 +211,7 @@ def encode_error(code: str, message: str) -> bytes:
 
 def decode_reply(data: bytes | bytearray | str | None) -> dict[str, Any]:
     """The fields of a success reply. An error reply raises ``DriverError(code, message)``;
-    a malformed reply raises ``DriverError("BAD_REPLY", ...)``."""
+    a malformed reply raises ``DriverError(ErrorCode.BAD_REPLY, ...)``."""
     try:
         obj = parse_json_object(data)
         ok = obj.get("ok")
@@ -230,7 +224,7 @@ def decode_reply(data: bytes | bytearray | str | None) -> dict[str, Any]:
             raise ProtocolError("error reply without error.code")
         message = err.get("message", "")
     except ProtocolError as exc:
-        raise DriverError(BAD_REPLY, str(exc)) from None
+        raise DriverError(ErrorCode.BAD_REPLY, str(exc)) from None
     raise DriverError(err["code"], str(message))
 
 

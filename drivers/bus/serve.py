@@ -39,6 +39,7 @@ import zenoh
 from drivers.bus import messages as protocol
 from drivers.bus.session import AliveToken, LivelinessWatcher
 from drivers.interfaces import ArmClient, BaseClient, CameraClient, DriverError
+from mmpa_bt.reasons import ErrorCode
 
 log = logging.getLogger(__name__)
 
@@ -66,8 +67,8 @@ def _optional(obj: Any, name: str, driver: str) -> Callable[..., Any]:
     def call(*args: Any) -> Any:
         fn = getattr(obj, name, None)
         if not callable(fn):
-            raise DriverError(protocol.NOT_SUPPORTED, f"the {driver} driver ({type(obj).__name__}) "
-                                                      f"does not support {name}()")
+            raise DriverError(ErrorCode.NOT_SUPPORTED, f"the {driver} driver ({type(obj).__name__}) "
+                                                       f"does not support {name}()")
         return fn(*args)
     return call
 
@@ -117,7 +118,7 @@ class _Worker:
             except queue.Empty:
                 return
             if item is not None:
-                _reply_error(item[0], item[2], protocol.DRIVER_LOST, f"{self.name} server closed")
+                _reply_error(item[0], item[2], ErrorCode.DRIVER_LOST, f"{self.name} server closed")
 
     def stop(self, join_timeout_s: float = 5.0) -> None:
         self._queue.put(None)
@@ -247,22 +248,24 @@ class DriverServer:
                 args = method.parse(protocol.decode_request(payload))
             except Exception as exc:   # ProtocolError, or any other surprise in the payload
                 log.info("bad request on %s: %s", key_expr, exc)
-                return _reply_error(key_expr, q, protocol.BAD_REQUEST, f"{key_expr}: {exc}")
+                return _reply_error(key_expr, q, ErrorCode.BAD_REQUEST, f"{key_expr}: {exc}")
             try:
                 with self._lock:
                     result = method.call(*args)
             except DriverError as exc:
                 return _reply_error(key_expr, q, exc.code, exc.message)
             except protocol.ProtocolError as exc:
-                return _reply_error(key_expr, q, protocol.BAD_REQUEST, f"{key_expr}: {exc}")
+                return _reply_error(key_expr, q, ErrorCode.BAD_REQUEST, f"{key_expr}: {exc}")
             except Exception as exc:
                 log.exception("driver call %s failed", key_expr)
-                return _reply_error(key_expr, q, protocol.DRIVER_ERROR, f"{type(exc).__name__}: {exc}")
+                return _reply_error(key_expr, q, ErrorCode.DRIVER_ERROR, f"{type(exc).__name__}: {exc}")
             try:
                 data = method.encode(result)
             except Exception as exc:
                 log.error("driver reply on %s is malformed: %s", key_expr, exc)
-                return _reply_error(key_expr, q, protocol.DRIVER_ERROR, f"driver returned a malformed reply: {exc}")
+                return _reply_error(
+                    key_expr, q, ErrorCode.DRIVER_ERROR,
+                    f"driver returned a malformed reply: {exc}")
             try:
                 q.reply(key_expr, data, encoding=_BINARY if method.binary else _JSON)
             except zenoh.ZError as exc:
@@ -270,7 +273,7 @@ class DriverServer:
             _drop(q)
         except Exception as exc:   # never let a worker thread die
             log.exception("unexpected failure answering %s", key_expr)
-            _reply_error(key_expr, q, protocol.DRIVER_ERROR, f"{type(exc).__name__}: {exc}")
+            _reply_error(key_expr, q, ErrorCode.DRIVER_ERROR, f"{type(exc).__name__}: {exc}")
 
     def _navigate(self, T_map_mobile: Any) -> str:
         nav_id = self.base.navigate(T_map_mobile)   # type: ignore[union-attr]

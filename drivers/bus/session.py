@@ -9,7 +9,7 @@ unless one is named: a session only talks to the endpoints written in its
 Request/reply: :func:`request` sends a JSON request (``drivers.bus.messages``) to a queryable
 and returns the success reply's fields; an error reply raises
 ``DriverError(code, message)`` and no reply within ``timeout_s`` raises
-``DriverError("TIMEOUT", ...)``. :func:`request_bytes` is the same for binary replies
+``DriverError(ErrorCode.TIMEOUT, ...)``. :func:`request_bytes` is the same for binary replies
 (camera capture).
 
 Liveliness: :class:`AliveToken` declares a token, :class:`LivelinessWatcher` tracks
@@ -34,14 +34,20 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from drivers.bus import messages as protocol
 from drivers.interfaces import DriverError
+from mmpa_bt.errors import ConfigurationError, DriverFault
+from mmpa_bt.reasons import ErrorCode
 
 log = logging.getLogger(__name__)
 
 _ENDPOINT_RE = re.compile(r"^[a-z][a-z0-9\-]*/\S+$")
 
 
-class BusError(RuntimeError):
+class BusError(DriverFault, RuntimeError):
     """The zenoh session could not be opened (e.g. the listen port is taken)."""
+
+
+class BusConfigError(ConfigurationError, ValueError):
+    """A zenoh config file is missing or zenoh refuses the config; the text names it."""
 
 
 class BusConfig(BaseModel):
@@ -78,11 +84,11 @@ class BusConfig(BaseModel):
         """A config that loads a zenoh json5 file (overrides as keyword fields)."""
         p = Path(path)
         if not p.is_file():
-            raise ValueError(f"zenoh config {p}: no such file")
+            raise BusConfigError(f"zenoh config {p}: no such file")
         return cls(config_file=p, **overrides)
 
     def to_zenoh(self) -> zenoh.Config:
-        """The ``zenoh.Config``; raises ValueError naming the problem."""
+        """The ``zenoh.Config``; raises BusConfigError (a ValueError) naming the problem."""
         try:
             if self.config_file is not None:
                 cfg = zenoh.Config.from_file(str(self.config_file))
@@ -103,7 +109,7 @@ class BusConfig(BaseModel):
                 cfg.insert_json5("scouting/delay", _json(self.scouting_delay_ms))
         except zenoh.ZError as exc:
             where = f" ({self.config_file})" if self.config_file else ""
-            raise ValueError(f"zenoh config{where}: {exc}") from None
+            raise BusConfigError(f"zenoh config{where}: {exc}") from None
         return cfg
 
 
@@ -189,20 +195,20 @@ def _error_from_reply_err(key_expr: str, err: Any) -> DriverError:
     try:
         protocol.decode_reply(data)
     except DriverError as exc:
-        if exc.code != protocol.BAD_REPLY:
+        if exc.code != ErrorCode.BAD_REPLY:
             return exc
     text = data.decode("utf-8", errors="replace")
     if text == "Timeout":   # zenoh's own error reply when the query timed out
-        return DriverError(protocol.TIMEOUT, f"no reply from {key_expr} in time")
-    return DriverError(protocol.DRIVER_ERROR, f"{key_expr}: {text}")
+        return DriverError(ErrorCode.TIMEOUT, f"no reply from {key_expr} in time")
+    return DriverError(ErrorCode.DRIVER_ERROR, f"{key_expr}: {text}")
 
 
 def query(session: zenoh.Session, key_expr: str, payload: bytes, timeout_s: float) -> bytes:
     """Send one query and return the payload of the first success reply.
 
-    Raises ``DriverError(code, message)`` for an error reply, ``DriverError("TIMEOUT")``
+    Raises ``DriverError(code, message)`` for an error reply, ``DriverError(ErrorCode.TIMEOUT)``
     when no queryable replied within ``timeout_s`` (or none answers the key at all), and
-    ``DriverError("DRIVER_LOST")`` when the session is closed.
+    ``DriverError(ErrorCode.DRIVER_LOST)`` when the session is closed.
     """
     timeout_s = _check_timeout(timeout_s)
     t0 = time.monotonic()
@@ -215,10 +221,10 @@ def query(session: zenoh.Session, key_expr: str, payload: bytes, timeout_s: floa
                 return reply.ok.payload.to_bytes()
             raise _error_from_reply_err(key_expr, reply.err)
     except zenoh.ZError as exc:
-        raise DriverError(protocol.DRIVER_LOST, f"bus error on {key_expr}: {exc}") from None
+        raise DriverError(ErrorCode.DRIVER_LOST, f"bus error on {key_expr}: {exc}") from None
     waited = time.monotonic() - t0
-    raise DriverError(protocol.TIMEOUT, f"no reply from {key_expr} after {waited:.3f} s "
-                                        f"(timeout {timeout_s} s; no queryable answered)")
+    raise DriverError(ErrorCode.TIMEOUT, f"no reply from {key_expr} after {waited:.3f} s "
+                                         f"(timeout {timeout_s} s; no queryable answered)")
 
 
 def request(session: zenoh.Session, key_expr: str, payload: dict[str, Any] | None,
@@ -226,13 +232,13 @@ def request(session: zenoh.Session, key_expr: str, payload: dict[str, Any] | Non
     """JSON request -> the success reply object (``{"v": 1, "ok": true, ...}``).
 
     ``payload`` holds the request fields (``v`` is added). Raises DriverError as
-    :func:`query`, and ``DriverError("BAD_REQUEST")`` when the payload cannot be encoded
-    (NaN, unserialisable value) or ``DriverError("BAD_REPLY")`` for a malformed reply.
+    :func:`query`, and ``DriverError(ErrorCode.BAD_REQUEST)`` when the payload cannot be encoded
+    (NaN, unserialisable value) or ``DriverError(ErrorCode.BAD_REPLY)`` for a malformed reply.
     """
     try:
         data = protocol.encode_request(payload)
     except protocol.ProtocolError as exc:
-        raise DriverError(protocol.BAD_REQUEST, f"{key_expr}: {exc}") from None
+        raise DriverError(ErrorCode.BAD_REQUEST, f"{key_expr}: {exc}") from None
     return protocol.decode_reply(query(session, key_expr, data, timeout_s))
 
 
@@ -242,7 +248,7 @@ def request_bytes(session: zenoh.Session, key_expr: str, payload: dict[str, Any]
     try:
         data = protocol.encode_request(payload)
     except protocol.ProtocolError as exc:
-        raise DriverError(protocol.BAD_REQUEST, f"{key_expr}: {exc}") from None
+        raise DriverError(ErrorCode.BAD_REQUEST, f"{key_expr}: {exc}") from None
     return query(session, key_expr, data, timeout_s)
 
 

@@ -39,9 +39,10 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from mmpa_bt.errors import ConfigurationError
 
 
-class Nav2ConfigError(ValueError):
+class Nav2ConfigError(ConfigurationError, ValueError):
     """The ``nav2`` section is missing or invalid; the text names file and field."""
 
 

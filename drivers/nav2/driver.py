@@ -15,7 +15,7 @@ How the action maps onto zenoh (zenoh-bridge-ros2dds and rmw_zenoh alike; keys i
 A navigation: ``navigate(T_map_mobile)`` checks the goal (rigid, planar within
 ``max_goal_height_m`` / ``max_goal_tilt_deg``) and that no navigation runs, then sends
 the goal; a refusal before sending, a rejected goal or an unanswered send_goal raise
-``DriverError("NAV_FAILED", ...)`` (an unanswered goal is also cancelled, in case it was
+``DriverError(ErrorCode.NAV_FAILED, ...)`` (an unanswered goal is also cancelled, in case it was
 accepted and only the reply was lost). An accepted goal gets a thread that asks
 ``get_result`` (again after each ``result_query_timeout_s``) until the result arrives or
 ``goal_timeout_s`` passes (then the goal is cancelled and FAILED with TIMEOUT).
@@ -55,21 +55,20 @@ from drivers.nav2.messages import (
     GoalResult,
     Nav2Messages,
 )
+from mmpa_bt.errors import DriverFault
 from mmpa_bt.geometry import inv_T, is_rigid
+from mmpa_bt.reasons import ErrorCode
 
 log = logging.getLogger(__name__)
 
-NAV_FAILED = "NAV_FAILED"
-TIMEOUT = "TIMEOUT"
-
-__all__ = ["NAV_FAILED", "Nav2Base"]
+__all__ = ["Nav2Base"]
 
 
-class _NoReply(Exception):
+class _NoReply(DriverFault):
     """No reply within the timeout (or no queryable answered)."""
 
 
-class _ErrorReply(Exception):
+class _ErrorReply(DriverFault):
     """The far side answered with an error reply."""
 
 
@@ -154,11 +153,11 @@ class Nav2Base:
         goal = self._check_goal(T_map_mobile)
         with self._lock:
             if self._closed:
-                raise DriverError(NAV_FAILED, "Nav2 driver is closed: no goal sent")
+                raise DriverError(ErrorCode.NAV_FAILED, "Nav2 driver is closed: no goal sent")
             running = [n.id for n in self._navs.values() if n.state == MotionState.RUNNING]
             if running or self._sending:
                 what = f"navigation {running[0]} is running" if running else "a goal is being sent"
-                raise DriverError(NAV_FAILED, f"busy: {what}; no goal sent")
+                raise DriverError(ErrorCode.NAV_FAILED, f"busy: {what}; no goal sent")
             self._sending = True
         goal_id = uuid.uuid4().bytes
         nav_id = str(uuid.UUID(bytes=goal_id))
@@ -175,15 +174,21 @@ class Nav2Base:
                 reply = self._query(key, payload, self.config.send_goal_timeout_s)
             except (_NoReply, _ErrorReply) as exc:
                 self._cancel_quietly(goal_id)   # the goal may have been accepted and the reply lost
-                raise DriverError(NAV_FAILED, f"send_goal on {key}: {exc} (is the Nav2 bt_navigator up and "
-                                              f"the zenoh bridge connected?); cancel sent for {nav_id}") from None
+                raise DriverError(
+                    ErrorCode.NAV_FAILED,
+                    f"send_goal on {key}: {exc} (is the Nav2 bt_navigator up and "
+                    f"the zenoh bridge connected?); cancel sent for {nav_id}") from None
             try:
                 accepted = self.msgs.parse_send_goal_response(reply)
             except CdrError as exc:
                 self._cancel_quietly(goal_id)
-                raise DriverError(NAV_FAILED, f"send_goal on {key}: malformed response: {exc}") from None
+                raise DriverError(
+                    ErrorCode.NAV_FAILED,
+                    f"send_goal on {key}: malformed response: {exc}") from None
             if not accepted:
-                raise DriverError(NAV_FAILED, f"Nav2 rejected the goal {_goal_text(goal)} ({nav_id})")
+                raise DriverError(
+                    ErrorCode.NAV_FAILED,
+                    f"Nav2 rejected the goal {_goal_text(goal)} ({nav_id})")
             with self._lock:
                 self._navs[nav_id] = nav
         finally:
@@ -215,12 +220,14 @@ class Nav2Base:
             reply = self._query(key, self.msgs.cancel_request(nav.goal_id), self.config.cancel_timeout_s)
             code, _canceling = self.msgs.parse_cancel_response(reply)
         except _NoReply as exc:
-            raise DriverError(TIMEOUT, f"cancel_goal on {key}: {exc}") from None
+            raise DriverError(ErrorCode.TIMEOUT, f"cancel_goal on {key}: {exc}") from None
         except (_ErrorReply, CdrError) as exc:
-            raise DriverError(NAV_FAILED, f"cancel_goal on {key}: {exc}") from None
+            raise DriverError(ErrorCode.NAV_FAILED, f"cancel_goal on {key}: {exc}") from None
         if code in (CANCEL_ERROR_NONE, CANCEL_ERROR_GOAL_TERMINATED):
             return
-        raise DriverError(NAV_FAILED, f"Nav2 refused to cancel {nav_id}: {CANCEL_NAMES.get(code, code)}")
+        raise DriverError(
+            ErrorCode.NAV_FAILED,
+            f"Nav2 refused to cancel {nav_id}: {CANCEL_NAMES.get(code, code)}")
 
     def get_pose(self) -> np.ndarray:
         """``T_map_mobile`` from amcl_pose or tf; NAV_FAILED when none (or too old)."""
@@ -228,7 +235,9 @@ class Nav2Base:
         with self._lock:
             if cfg.pose_source == "amcl_pose":
                 if self._pose is None:
-                    raise DriverError(NAV_FAILED, f"no robot pose received on {self.keys['pose']} yet")
+                    raise DriverError(
+                        ErrorCode.NAV_FAILED,
+                        f"no robot pose received on {self.keys['pose']} yet")
                 T, _stamp, received = self._pose
                 self._check_age(received, self.keys["pose"])
                 return T.copy()
@@ -236,7 +245,9 @@ class Nav2Base:
             b = self._tf.get((cfg.odom_frame, cfg.base_frame))
             if a is None or b is None:
                 missing = f"{cfg.frame_id}->{cfg.odom_frame}" if a is None else f"{cfg.odom_frame}->{cfg.base_frame}"
-                raise DriverError(NAV_FAILED, f"no transform {missing} received on {self.keys['tf']} yet")
+                raise DriverError(
+                    ErrorCode.NAV_FAILED,
+                    f"no transform {missing} received on {self.keys['tf']} yet")
             self._check_age(min(a[1], b[1]), self.keys["tf"])
             return a[0] @ b[0]
 
@@ -277,13 +288,15 @@ class Nav2Base:
         try:
             T = np.asarray(T_map_mobile, dtype=float)
         except (TypeError, ValueError):
-            raise DriverError(NAV_FAILED, "goal is not a 4x4 numeric array; no goal sent") from None
+            raise DriverError(ErrorCode.NAV_FAILED, "goal is not a 4x4 numeric array; no goal sent") from None
         if not is_rigid(T, tol=1e-5):
-            raise DriverError(NAV_FAILED, "goal T_map_mobile is not a finite rigid 4x4 transform; no goal sent")
+            raise DriverError(
+                ErrorCode.NAV_FAILED,
+                "goal T_map_mobile is not a finite rigid 4x4 transform; no goal sent")
         cfg = self.config
         tilt = float(np.degrees(np.arccos(np.clip(T[2, 2], -1.0, 1.0))))
         if abs(T[2, 3]) > cfg.max_goal_height_m or tilt > cfg.max_goal_tilt_deg:
-            raise DriverError(NAV_FAILED, (
+            raise DriverError(ErrorCode.NAV_FAILED, (
                 f"goal is not planar: z {T[2, 3]:.3f} m (max {cfg.max_goal_height_m}), tilt {tilt:.2f} deg "
                 f"(max {cfg.max_goal_tilt_deg}); Nav2 plans in the map plane; no goal sent"))
         return T
@@ -293,12 +306,14 @@ class Nav2Base:
         if max_age is not None:
             age = time.monotonic() - received
             if age > max_age:
-                raise DriverError(NAV_FAILED, f"robot pose on {key} is {age:.1f} s old (max {max_age} s)")
+                raise DriverError(
+                    ErrorCode.NAV_FAILED,
+                    f"robot pose on {key} is {age:.1f} s old (max {max_age} s)")
 
     def _nav(self, nav_id: str) -> _Navigation:
         nav = self._navs.get(nav_id)
         if nav is None:
-            raise DriverError(NAV_FAILED, f"unknown navigation id {nav_id!r}")
+            raise DriverError(ErrorCode.NAV_FAILED, f"unknown navigation id {nav_id!r}")
         return nav
 
     # ------------------------------------------------------------------ zenoh
@@ -424,7 +439,7 @@ class Nav2Base:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 self._cancel_quietly(nav.goal_id)
-                self._finish(nav, MotionState.FAILED, TIMEOUT,
+                self._finish(nav, MotionState.FAILED, ErrorCode.TIMEOUT,
                              f"no result from Nav2 within goal_timeout_s={cfg.goal_timeout_s:g} s "
                              f"({last_problem or 'still running'}); goal cancelled")
                 return
@@ -461,9 +476,9 @@ class Nav2Base:
             msg = f"Nav2 aborted the goal {_goal_text(nav.goal)}: {detail}"
             if result.error_msg:
                 msg += f": {result.error_msg}"
-            self._finish(nav, MotionState.FAILED, NAV_FAILED, msg)
+            self._finish(nav, MotionState.FAILED, ErrorCode.NAV_FAILED, msg)
         else:
-            self._finish(nav, MotionState.FAILED, NAV_FAILED,
+            self._finish(nav, MotionState.FAILED, ErrorCode.NAV_FAILED,
                          f"Nav2 returned status {STATUS_NAMES.get(result.status, result.status)} for the goal "
                          f"(unknown to the action server?)")
 

@@ -32,6 +32,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from mmpa_bt.errors import DriverFault
 from mmpa_bt.geometry import T_from_xyz_quat, xyz_quat_from_T
 
 Distro = Literal["jazzy", "humble"]
@@ -68,7 +69,7 @@ _CANCEL_RESPONSE = ("int8 ERROR_NONE=0\nint8 ERROR_REJECTED=1\nint8 ERROR_UNKNOW
 _A = "nav2_msgs/action/NavigateToPose"
 
 
-class CdrError(ValueError):
+class CdrError(DriverFault, ValueError):
     """Bytes that are not a valid CDR message of the expected type."""
 
 

@@ -26,8 +26,10 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from mmpa_bt.errors import ConfigurationError
 
-class RealSenseConfigError(ValueError):
+
+class RealSenseConfigError(ConfigurationError, ValueError):
     """The ``realsense`` section is missing or invalid; the text names file and field."""
 
 

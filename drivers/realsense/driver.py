@@ -10,11 +10,11 @@ Device checks (at :meth:`RealSenseCamera.start`, and again whenever a capture re
 the pipeline after a fault): a device is attached, the configured serial (or the only
 device) is found, its ``camera_info.product_line`` is the expected one (D400), it has a
 depth and a colour sensor, and the requested streams resolve. Each failure raises
-``DriverError("SENSOR_FAULT", <what is attached and what was expected>)``.
+``DriverError(ErrorCode.SENSOR_FAULT, <what is attached and what was expected>)``.
 
 Capture faults (frame timeout ``RuntimeError("Frame didn't arrive within N")``, a lost
 device, a frozen stream whose frame number or timestamp does not advance, frames of the
-wrong size) raise ``DriverError("SENSOR_FAULT", ...)``; the pipeline is stopped and the
+wrong size) raise ``DriverError(ErrorCode.SENSOR_FAULT, ...)``; the pipeline is stopped and the
 next capture starts it again (with the device checks).
 
 The library is injected: ``RealSenseCamera(config, rs_module=pyrealsense2)``; tests pass
@@ -33,21 +33,20 @@ import numpy as np
 
 from drivers.interfaces import DriverError
 from drivers.realsense.config import RealSenseConfig
+from mmpa_bt.reasons import ErrorCode
 from mmpa_bt.rgbd import Intrinsics, RGBDFrame
 
 log = logging.getLogger(__name__)
 
-SENSOR_FAULT = "SENSOR_FAULT"
-
-__all__ = ["SENSOR_FAULT", "RealSenseCamera"]
+__all__ = ["RealSenseCamera"]
 
 
 def _import_pyrealsense2() -> ModuleType:
     try:
         import pyrealsense2 as rs
     except ImportError as exc:   # an optional dependency (extra "robot")
-        raise DriverError(SENSOR_FAULT, f"pyrealsense2 is not installed ({exc}); "
-                                        f"install mmpa-bt[robot]") from None
+        raise DriverError(ErrorCode.SENSOR_FAULT, f"pyrealsense2 is not installed ({exc}); "
+                                                  f"install mmpa-bt[robot]") from None
     return rs
 
 
@@ -123,10 +122,10 @@ class RealSenseCamera:
             return False
 
     def capture(self) -> RGBDFrame:
-        """One RGB-D frame; raises DriverError("SENSOR_FAULT", ...) on any device fault."""
+        """One RGB-D frame; raises DriverError(ErrorCode.SENSOR_FAULT, ...) on any device fault."""
         with self._lock:
             if self._closed:
-                raise DriverError(SENSOR_FAULT, "RealSense driver is closed")
+                raise DriverError(ErrorCode.SENSOR_FAULT, "RealSense driver is closed")
             if self._pipeline is None:
                 self.start()
             try:
@@ -145,7 +144,7 @@ class RealSenseCamera:
         scale, set exposure, build the filters, drop the warm-up frames."""
         with self._lock:
             if self._closed:
-                raise DriverError(SENSOR_FAULT, "RealSense driver is closed")
+                raise DriverError(ErrorCode.SENSOR_FAULT, "RealSense driver is closed")
             if self._pipeline is not None:
                 return
             rs = self.rs
@@ -163,7 +162,7 @@ class RealSenseCamera:
             try:
                 profile = pipeline.start(rs_cfg)
             except RuntimeError as exc:
-                raise DriverError(SENSOR_FAULT, (
+                raise DriverError(ErrorCode.SENSOR_FAULT, (
                     f"{_who(info)}: cannot start colour {cfg.width}x{cfg.height} rgb8 and depth {dw}x{dh} z16 "
                     f"at {cfg.fps} fps: {exc} (USB {info.get('usb', '?')}; a USB 2 link offers fewer modes)")) from None
             try:
@@ -204,8 +203,10 @@ class RealSenseCamera:
         want = self.config.serial
         if not devices:
             if raise_errors:
-                raise DriverError(SENSOR_FAULT, "no RealSense device attached (librealsense found 0 devices; "
-                                                "check the USB 3 cable and udev rules)")
+                raise DriverError(
+                    ErrorCode.SENSOR_FAULT,
+                    "no RealSense device attached (librealsense found 0 devices; "
+                    "check the USB 3 cable and udev rules)")
             return None
         described = [self._describe(d) for d in devices]
         if want is not None:
@@ -213,13 +214,17 @@ class RealSenseCamera:
                 if info["serial"] == want:
                     return d
             if raise_errors:
-                raise DriverError(SENSOR_FAULT, f"RealSense with serial {want} not attached; attached: "
-                                                f"{', '.join(_who(i) for i in described)}")
+                raise DriverError(
+                    ErrorCode.SENSOR_FAULT,
+                    f"RealSense with serial {want} not attached; attached: "
+                    f"{', '.join(_who(i) for i in described)}")
             return None
         if len(devices) > 1:
             if raise_errors:
-                raise DriverError(SENSOR_FAULT, f"{len(devices)} RealSense devices attached "
-                                                f"({', '.join(_who(i) for i in described)}): set realsense.serial")
+                raise DriverError(
+                    ErrorCode.SENSOR_FAULT,
+                    f"{len(devices)} RealSense devices attached "
+                    f"({', '.join(_who(i) for i in described)}): set realsense.serial")
             return None
         return devices[0]
 
@@ -239,13 +244,15 @@ class RealSenseCamera:
         expected = self.config.expected_product_line
         if info["product_line"] != expected:
             line = info["product_line"] or "unknown"
-            raise DriverError(SENSOR_FAULT, f"wrong device: {_who(info)} has product line {line}; "
-                                            f"expected a {expected} camera (e.g. D435)")
+            raise DriverError(ErrorCode.SENSOR_FAULT, f"wrong device: {_who(info)} has product line {line}; "
+                                                      f"expected a {expected} camera (e.g. D435)")
         for what, getter in (("depth", "first_depth_sensor"), ("colour", "first_color_sensor")):
             try:
                 getattr(device, getter)()
             except RuntimeError as exc:
-                raise DriverError(SENSOR_FAULT, f"wrong device: {_who(info)} has no {what} sensor ({exc})") from None
+                raise DriverError(
+                    ErrorCode.SENSOR_FAULT,
+                    f"wrong device: {_who(info)} has no {what} sensor ({exc})") from None
 
     def _configure(self, profile: Any, info: dict[str, str]) -> None:
         rs = self.rs
@@ -255,18 +262,24 @@ class RealSenseCamera:
         color_sensor = device.first_color_sensor()
         self._depth_scale = float(depth_sensor.get_depth_scale())
         if not (self._depth_scale > 0):
-            raise DriverError(SENSOR_FAULT, f"{_who(info)}: depth scale {self._depth_scale} is not positive")
+            raise DriverError(
+                ErrorCode.SENSOR_FAULT,
+                f"{_who(info)}: depth scale {self._depth_scale} is not positive")
         # Exposure: the RGB sensor of a D4xx counts in 100 us, the stereo module in us.
         _set_exposure(rs, color_sensor, cfg.color_exposure_us, 100.0, "color_exposure_us", info)
         _set_exposure(rs, depth_sensor, cfg.depth_exposure_us, 1.0, "depth_exposure_us", info)
         if cfg.emitter_enabled is not None:
             if not depth_sensor.supports(rs.option.emitter_enabled):
-                raise DriverError(SENSOR_FAULT, f"{_who(info)}: has no emitter (realsense.emitter_enabled)")
+                raise DriverError(
+                    ErrorCode.SENSOR_FAULT,
+                    f"{_who(info)}: has no emitter (realsense.emitter_enabled)")
             depth_sensor.set_option(rs.option.emitter_enabled, 1.0 if cfg.emitter_enabled else 0.0)
         intr = profile.get_stream(rs.stream.color).as_video_stream_profile().get_intrinsics()
         if (int(intr.width), int(intr.height)) != (cfg.width, cfg.height):
-            raise DriverError(SENSOR_FAULT, f"{_who(info)}: colour stream is {intr.width}x{intr.height}, "
-                                            f"expected {cfg.width}x{cfg.height}")
+            raise DriverError(
+                ErrorCode.SENSOR_FAULT,
+                f"{_who(info)}: colour stream is {intr.width}x{intr.height}, "
+                f"expected {cfg.width}x{cfg.height}")
         self._intrinsics = Intrinsics(fx=float(intr.fx), fy=float(intr.fy), cx=float(intr.ppx), cy=float(intr.ppy),
                                       width=int(intr.width), height=int(intr.height))
         coeffs = [float(c) for c in intr.coeffs]
@@ -313,8 +326,10 @@ class RealSenseCamera:
         try:
             return self._pipeline.wait_for_frames(self.config.frame_timeout_ms)
         except RuntimeError as exc:
-            raise DriverError(SENSOR_FAULT, f"{_who(self._device_info)}: {exc} ms "
-                                            f"(realsense.frame_timeout_ms={self.config.frame_timeout_ms})") from None
+            raise DriverError(
+                ErrorCode.SENSOR_FAULT,
+                f"{_who(self._device_info)}: {exc} ms "
+                f"(realsense.frame_timeout_ms={self.config.frame_timeout_ms})") from None
 
     def _capture_locked(self) -> RGBDFrame:
         cfg = self.config
@@ -325,7 +340,7 @@ class RealSenseCamera:
                 if not self._pipeline.poll_for_frames():
                     break
             except RuntimeError as exc:
-                raise DriverError(SENSOR_FAULT, f"{who}: {exc}") from None
+                raise DriverError(ErrorCode.SENSOR_FAULT, f"{who}: {exc}") from None
         try:
             aligned = None
             for _ in range(cfg.frames_per_capture):
@@ -336,27 +351,33 @@ class RealSenseCamera:
             depth_frame = aligned.get_depth_frame()
             color_frame = aligned.get_color_frame()
         except RuntimeError as exc:
-            raise DriverError(SENSOR_FAULT, f"{who}: processing failed: {exc}") from None
+            raise DriverError(ErrorCode.SENSOR_FAULT, f"{who}: processing failed: {exc}") from None
         if not color_frame or not depth_frame:
             missing = "colour" if not color_frame else "depth"
-            raise DriverError(SENSOR_FAULT, f"{who}: the frame set has no {missing} frame")
+            raise DriverError(ErrorCode.SENSOR_FAULT, f"{who}: the frame set has no {missing} frame")
         number = int(color_frame.get_frame_number())
         ts_ms = float(color_frame.get_timestamp())
         if self._last_frame_number is not None and number <= self._last_frame_number:
-            raise DriverError(SENSOR_FAULT, f"{who}: frozen stream: colour frame number {number} did not advance "
-                                            f"(last {self._last_frame_number})")
+            raise DriverError(
+                ErrorCode.SENSOR_FAULT,
+                f"{who}: frozen stream: colour frame number {number} did not advance "
+                f"(last {self._last_frame_number})")
         if self._last_timestamp_ms is not None and ts_ms <= self._last_timestamp_ms:
-            raise DriverError(SENSOR_FAULT, f"{who}: frozen stream: colour timestamp {ts_ms} ms did not advance "
-                                            f"(last {self._last_timestamp_ms} ms)")
+            raise DriverError(
+                ErrorCode.SENSOR_FAULT,
+                f"{who}: frozen stream: colour timestamp {ts_ms} ms did not advance "
+                f"(last {self._last_timestamp_ms} ms)")
         K = self._intrinsics
         assert K is not None
         color = np.array(np.asanyarray(color_frame.get_data()), dtype=np.uint8, copy=True)
         z16 = np.asanyarray(depth_frame.get_data())
         if color.shape != (K.height, K.width, 3):
-            raise DriverError(SENSOR_FAULT, f"{who}: colour frame is {color.shape}, expected ({K.height}, {K.width}, 3)")
+            raise DriverError(
+                ErrorCode.SENSOR_FAULT,
+                f"{who}: colour frame is {color.shape}, expected ({K.height}, {K.width}, 3)")
         if z16.shape != (K.height, K.width) or z16.dtype != np.uint16:
-            raise DriverError(SENSOR_FAULT, f"{who}: aligned depth is {z16.dtype} {z16.shape}, "
-                                            f"expected uint16 ({K.height}, {K.width})")
+            raise DriverError(ErrorCode.SENSOR_FAULT, f"{who}: aligned depth is {z16.dtype} {z16.shape}, "
+                                                      f"expected uint16 ({K.height}, {K.width})")
         depth = z16.astype(np.float32) * np.float32(self._depth_scale)
         depth[(depth < cfg.depth_min_m) | (depth > cfg.depth_max_m)] = 0.0
         self._last_frame_number = number
@@ -403,11 +424,11 @@ def _set_exposure(rs: ModuleType, sensor: Any, exposure_us: Any, unit_us: float,
             sensor.set_option(auto, 1.0)
         return
     if not (sensor.supports(auto) and sensor.supports(rs.option.exposure)):
-        raise DriverError(SENSOR_FAULT, f"{_who(info)}: exposure cannot be set (realsense.{field})")
+        raise DriverError(ErrorCode.SENSOR_FAULT, f"{_who(info)}: exposure cannot be set (realsense.{field})")
     value = float(exposure_us) / unit_us
     rng = sensor.get_option_range(rs.option.exposure)
     if not (rng.min <= value <= rng.max):
-        raise DriverError(SENSOR_FAULT, (
+        raise DriverError(ErrorCode.SENSOR_FAULT, (
             f"{_who(info)}: realsense.{field}={exposure_us} us is outside the sensor's range "
             f"[{rng.min * unit_us:g}, {rng.max * unit_us:g}] us"))
     sensor.set_option(auto, 0.0)

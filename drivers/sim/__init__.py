@@ -1,7 +1,7 @@
 """The simulator: one world (drivers.sim.world) shared by its arm, base and camera drivers.
 
 Sensor model: drivers.sim.sensor; true arm kinematics: drivers.sim.arm_model; terrain:
-drivers.sim.terrain; scenes: drivers.sim.scene (+ scenes_sites, scenes_ablation, scene_mesh).
+drivers.sim.terrain; scenes: drivers.sim.scene (one module per scene family).
 Heavy imports (open3d, cv2) happen only when a scene is built or a frame rendered.
 """
 

@@ -3,7 +3,7 @@
 A motion is a list of joint waypoints (rad) reached at times ``t_s`` (sim seconds from
 the start); the joints move by linear interpolation between waypoints as the sim clock
 advances (the world evaluates it lazily). Every request is validated BEFORE anything
-moves; a violation raises ``DriverError("EXECUTION_FAULT", ...)`` and leaves the arm
+moves; a violation raises ``DriverError(ErrorCode.EXECUTION_FAULT, ...)`` and leaves the arm
 where it is. When a motion ends the world records the TRUE world TCP pose at each
 waypoint (``world.truth()["motions"][id]``).
 """
@@ -14,10 +14,9 @@ import numpy as np
 
 from drivers.interfaces import ArmState, DriverError, MotionStatus
 from drivers.sim.world import SimWorld
+from mmpa_bt.reasons import ErrorCode
 
 __all__ = ["SimArm"]
-
-_FAULT = "EXECUTION_FAULT"
 
 
 class SimArm:
@@ -45,31 +44,43 @@ class SimArm:
             Q = np.asarray(q_waypoints, dtype=float)
             t = np.asarray(t_s, dtype=float)
         except (TypeError, ValueError) as e:
-            raise DriverError(_FAULT, f"waypoints/times are not numeric arrays: {e}") from None
+            raise DriverError(
+                ErrorCode.EXECUTION_FAULT,
+                f"waypoints/times are not numeric arrays: {e}") from None
         if Q.ndim != 2 or Q.shape[1] != 6 or Q.shape[0] < 1:
-            raise DriverError(_FAULT, f"q_waypoints must have shape (N, 6), N >= 1; got {Q.shape}")
+            raise DriverError(
+                ErrorCode.EXECUTION_FAULT,
+                f"q_waypoints must have shape (N, 6), N >= 1; got {Q.shape}")
         if t.shape != (Q.shape[0],):
-            raise DriverError(_FAULT, f"t_s must have shape ({Q.shape[0]},); got {t.shape}")
+            raise DriverError(
+                ErrorCode.EXECUTION_FAULT,
+                f"t_s must have shape ({Q.shape[0]},); got {t.shape}")
         if not np.all(np.isfinite(Q)):
-            raise DriverError(_FAULT, "q_waypoints contain non-finite values")
+            raise DriverError(ErrorCode.EXECUTION_FAULT, "q_waypoints contain non-finite values")
         if not np.all(np.isfinite(t)):
-            raise DriverError(_FAULT, "t_s contains non-finite values")
+            raise DriverError(ErrorCode.EXECUTION_FAULT, "t_s contains non-finite values")
         lo, hi = kin.joint_limits[:, 0], kin.joint_limits[:, 1]
         bad = np.argwhere((Q < lo - 1e-9) | (Q > hi + 1e-9))
         if bad.size:
             i, j = bad[0]
-            raise DriverError(_FAULT, f"waypoint {i} joint {j + 1} = {Q[i, j]:.4f} rad is outside "
-                                      f"[{lo[j]:.4f}, {hi[j]:.4f}]")
+            raise DriverError(
+                ErrorCode.EXECUTION_FAULT,
+                f"waypoint {i} joint {j + 1} = {Q[i, j]:.4f} rad is outside "
+                f"[{lo[j]:.4f}, {hi[j]:.4f}]")
         if t[0] < 0:
-            raise DriverError(_FAULT, f"t_s[0] = {t[0]} must be >= 0")
+            raise DriverError(ErrorCode.EXECUTION_FAULT, f"t_s[0] = {t[0]} must be >= 0")
         if np.any(np.diff(t) <= 0):
             i = int(np.argmax(np.diff(t) <= 0))
-            raise DriverError(_FAULT, f"t_s must be strictly increasing (t[{i}] = {t[i]}, t[{i + 1}] = {t[i + 1]})")
+            raise DriverError(
+                ErrorCode.EXECUTION_FAULT,
+                f"t_s must be strictly increasing (t[{i}] = {t[i]}, t[{i + 1}] = {t[i + 1]})")
         if t[0] == 0.0:
             jump = float(np.max(np.abs(Q[0] - q_now)))
             if jump > cfg.start_tolerance_rad:
-                raise DriverError(_FAULT, f"first waypoint differs from the current joints by {jump:.4f} rad "
-                                          f"(> {cfg.start_tolerance_rad}) at t = 0")
+                raise DriverError(
+                    ErrorCode.EXECUTION_FAULT,
+                    f"first waypoint differs from the current joints by {jump:.4f} rad "
+                    f"(> {cfg.start_tolerance_rad}) at t = 0")
             t_knots, q_knots, n_prefix = t, Q.copy(), 0
             q_knots[0] = q_now       # start exactly where the arm is
         else:
@@ -80,8 +91,10 @@ class SimArm:
             speed = np.abs(np.diff(q_knots, axis=0)) / np.diff(t_knots)[:, None]
             k, j = np.unravel_index(int(np.argmax(speed)), speed.shape)
             if speed[k, j] > cfg.max_joint_speed_rad_s * (1 + 1e-9):
-                raise DriverError(_FAULT, f"joint {j + 1} speed {speed[k, j]:.3f} rad/s between knots {k} and {k + 1} "
-                                          f"exceeds {cfg.max_joint_speed_rad_s:.3f} rad/s")
+                raise DriverError(
+                    ErrorCode.EXECUTION_FAULT,
+                    f"joint {j + 1} speed {speed[k, j]:.3f} rad/s between knots {k} and {k + 1} "
+                    f"exceeds {cfg.max_joint_speed_rad_s:.3f} rad/s")
         return t_knots, q_knots, n_prefix
 
     def move_joints(self, q_waypoints: np.ndarray, t_s: np.ndarray) -> str:
@@ -95,9 +108,9 @@ class SimArm:
         with w.lock:
             running = w.current_motion_id()
             if running is not None:
-                raise DriverError(_FAULT, f"busy: motion {running} is running")
+                raise DriverError(ErrorCode.EXECUTION_FAULT, f"busy: motion {running} is running")
             if w.base_moving():
-                raise DriverError(_FAULT, "the base is navigating")
+                raise DriverError(ErrorCode.EXECUTION_FAULT, "the base is navigating")
             q_now = w.q()
             t_knots, q_knots, n_prefix = self._validate(q_waypoints, t_s, q_now)
             return w.start_motion(q_knots, t_knots, n_prefix)
@@ -107,7 +120,7 @@ class SimArm:
         with w.lock:
             m = w.motion(motion_id)
             if m is None:
-                raise DriverError(_FAULT, f"unknown motion id {motion_id!r}")
+                raise DriverError(ErrorCode.EXECUTION_FAULT, f"unknown motion id {motion_id!r}")
             return MotionStatus(id=m.id, state=m.state, progress=m.progress(w.sim_time() - m.t_start))
 
     def stop(self) -> None:

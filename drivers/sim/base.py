@@ -19,10 +19,9 @@ import numpy as np
 from drivers.interfaces import DriverError, MotionStatus
 from drivers.sim.world import SimWorld
 from mmpa_bt.geometry import is_rigid
+from mmpa_bt.reasons import ErrorCode
 
 __all__ = ["SimBase"]
-
-_NAV_FAILED = "NAV_FAILED"
 
 
 class SimBase:
@@ -37,21 +36,21 @@ class SimBase:
     def navigate(self, T_map_mobile: np.ndarray) -> str:
         """Start navigating to ``T_map_mobile`` (4x4 goal in the map); returns the navigation id.
 
-        Refused with ``DriverError("NAV_FAILED", ...)`` for a non-rigid goal, while another
+        Refused with ``DriverError(ErrorCode.NAV_FAILED, ...)`` for a non-rigid goal, while another
         navigation runs ("busy") and while the arm moves.
         """
         try:
             goal = np.asarray(T_map_mobile, dtype=float)
         except (TypeError, ValueError):
-            raise DriverError(_NAV_FAILED, "goal is not a 4x4 numeric array") from None
+            raise DriverError(ErrorCode.NAV_FAILED, "goal is not a 4x4 numeric array") from None
         if not is_rigid(goal, tol=1e-5):
-            raise DriverError(_NAV_FAILED, "goal T_map_mobile is not a finite rigid 4x4 transform")
+            raise DriverError(ErrorCode.NAV_FAILED, "goal T_map_mobile is not a finite rigid 4x4 transform")
         w = self._world
         with w.lock:
             if w.base_moving():
-                raise DriverError(_NAV_FAILED, "busy: a navigation is running")
+                raise DriverError(ErrorCode.NAV_FAILED, "busy: a navigation is running")
             if w.arm_moving():
-                raise DriverError(_NAV_FAILED, "the arm is moving")
+                raise DriverError(ErrorCode.NAV_FAILED, "the arm is moving")
             return w.start_navigation(goal, w.draw_parking_error())
 
     def navigation_status(self, nav_id: str) -> MotionStatus:
@@ -59,7 +58,7 @@ class SimBase:
         with w.lock:
             n = w.navigation(nav_id)
             if n is None:
-                raise DriverError(_NAV_FAILED, f"unknown navigation id {nav_id!r}")
+                raise DriverError(ErrorCode.NAV_FAILED, f"unknown navigation id {nav_id!r}")
             return MotionStatus(id=n.id, state=n.state, progress=n.progress(w.sim_time() - n.t_start))
 
     def cancel(self, nav_id: str) -> None:
@@ -67,7 +66,7 @@ class SimBase:
         w = self._world
         with w.lock:
             if w.navigation(nav_id) is None:
-                raise DriverError(_NAV_FAILED, f"unknown navigation id {nav_id!r}")
+                raise DriverError(ErrorCode.NAV_FAILED, f"unknown navigation id {nav_id!r}")
             w.cancel_navigation(nav_id)
 
     def get_pose(self) -> np.ndarray:

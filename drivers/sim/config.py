@@ -20,6 +20,7 @@ per axis ``[tx, ty, tz, roll, pitch, yaw]`` in metres and degrees.
 
 from __future__ import annotations
 
+from importlib.resources import files
 from pathlib import Path
 from typing import Any, Literal
 
@@ -27,6 +28,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from mmpa_bt.errors import ConfigurationError
 from mmpa_bt.geometry import T_from_xyzrpy, is_rigid, make_T
 from mmpa_bt.rgbd import Intrinsics
 
@@ -54,13 +56,14 @@ __all__ = [
     "TerrainConfig",
     "ValveLandmark",
     "WorldConfig",
+    "WorldConfigError",
     "default_demo_landmarks",
     "load_world_config",
     "world_names",
 ]
 
-#: repo root / configs (drivers/sim/config.py -> parents[2])
-CONFIGS_DIR: Path = Path(__file__).resolve().parents[2] / "configs"
+#: The configs folder (package data of the ``configs`` package), an absolute real path.
+CONFIGS_DIR: Path = Path(str(files("configs"))).resolve()
 DEFAULT_WORLD_PATH: Path = CONFIGS_DIR / "sim" / "demo_world.yaml"
 
 #: The paper's initial parking pose accuracy per site: axes [tx, ty, tz, roll, pitch, yaw], m and deg.
@@ -80,6 +83,10 @@ PARKING_PRESETS: dict[str, dict[str, list[float]]] = {
 }
 
 _UR5E_HOME_Q = [0.0, -1.9, 2.2, -1.87, -1.5708, 0.0]
+
+
+class WorldConfigError(ConfigurationError, ValueError):
+    """A world file is not a mapping. (A bad field raises pydantic's ``ValidationError``.)"""
 
 
 class _Model(BaseModel):
@@ -490,14 +497,14 @@ class ValveLandmark(_Model):
 
 class DemoLandmarks(_Model):
     """Landmarks of a scene used by the teach script and the tests: the sampling camera pose
-    and the path target (``valve``). Defaults: the workbench (LAYOUT.md)."""
+    and the path target (``valve``). Defaults: the demo workbench."""
 
     sampling_camera: SamplingCameraLandmark = SamplingCameraLandmark(
         position=[0.50, 0.0, 0.95], look_at=[0.50 + 0.9 * np.cos(np.radians(30)), 0.0, 0.50])
     valve: ValveLandmark = ValveLandmark(center=[0.79, 0.15, 0.70], axis=[-1.0, 0.0, 0.0], radius=0.05)
 
 
-#: Scene names of ``WorldConfig.scene``: the LAYOUT.md workbench, the paper's sites, its
+#: Scene names of ``WorldConfig.scene``: the demo workbench, the paper's sites, its
 #: appendix ablation scenes, and a user mesh.
 SCENE_NAMES: tuple[str, ...] = ("workbench", "site1", "site2", "A.0", "A.1", "A.2", "A.3",
                                 "B.0", "B.1", "B.2", "B.3", "mesh")
@@ -505,7 +512,7 @@ SceneName = Literal["workbench", "site1", "site2", "A.0", "A.1", "A.2", "A.3", "
 
 #: One-line descriptions, and whether the paper's experiment uses colour (A.0, B.0: ICP without colour).
 SCENE_INFO: dict[str, dict[str, Any]] = {
-    "workbench": {"description": "LAYOUT.md demo workbench: container with valve, cups, bottles, box, tapes, "
+    "workbench": {"description": "demo workbench: container with valve, cups, bottles, box, tapes, "
                                  "textured back panel", "use_color": True},
     "site1": {"description": "Site 1 (plant extract workshop): two liquid containers with valves, cups, small "
                              "bottles, a desk, logo and lettering on tape", "use_color": True},
@@ -660,8 +667,9 @@ def load_world_config(name_or_path: str | Path | None = None, **overrides: Any) 
     keys; overriding ``scene`` without ``demo`` drops the file's ``demo`` so the new scene's
     default landmarks apply. A relative ``mesh.path`` is resolved against the file's folder.
 
-    Raises ``FileNotFoundError`` for a missing file / unknown name and ``ValueError``
-    (pydantic ``ValidationError``) naming the field for a bad one.
+    Raises ``FileNotFoundError`` for a missing file / unknown name, ``WorldConfigError`` for a
+    file that is not a mapping and pydantic's ``ValidationError`` (a ``ValueError``) naming
+    the field for a bad one.
     """
     p, name_over = _resolve_name(name_or_path)
     with open(p, encoding="utf-8") as f:
@@ -669,7 +677,7 @@ def load_world_config(name_or_path: str | Path | None = None, **overrides: Any) 
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise ValueError(f"{p}: expected a mapping at the top level")
+        raise WorldConfigError(f"{p}: expected a mapping at the top level")
     overrides = {**name_over, **overrides}
     if "scene" in overrides and "demo" not in overrides and overrides["scene"] != data.get("scene"):
         data.pop("demo", None)

@@ -1,7 +1,7 @@
 """Pre-motion checks of the UR driver that need no controller: request shape and timing,
 joint limits, speed and acceleration caps, workspace envelope, blend radii.
 
-Every failed check raises ``DriverError("EXECUTION_FAULT", <what and where>)``; the driver
+Every failed check raises ``DriverError(ErrorCode.EXECUTION_FAULT, <what and where>)``; the driver
 runs them all before it sends any command. Units: rad, s, m; poses ``T_base_tcp`` in the
 arm-base frame (tcp = flange).
 
@@ -17,15 +17,16 @@ import numpy as np
 
 from drivers.interfaces import DriverError
 from drivers.ur.config import WorkspaceBox
+from mmpa_bt.geometry import is_rigid
 from mmpa_bt.kinematics import URKinematics
+from mmpa_bt.reasons import ErrorCode
 
-FAULT = "EXECUTION_FAULT"
 #: relative slack on the caps (round-off of a plan computed exactly at the cap)
 CAP_TOL = 1e-9
 
 
 def _fault(message: str) -> DriverError:
-    return DriverError(FAULT, message)
+    return DriverError(ErrorCode.EXECUTION_FAULT, message)
 
 
 def joint_request(q_waypoints: np.ndarray, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -135,9 +136,7 @@ def linear_request(T_waypoints: np.ndarray) -> np.ndarray:
     if T.ndim != 3 or T.shape[1:] != (4, 4) or T.shape[0] < 1:
         raise _fault(f"T_base_tcp_waypoints must have shape (N, 4, 4), N >= 1; got {T.shape}")
     for i, Ti in enumerate(T):
-        R = Ti[:3, :3]
-        if (not np.all(np.isfinite(Ti)) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6)
-                or abs(np.linalg.det(R) - 1.0) > 1e-6 or not np.allclose(Ti[3], [0, 0, 0, 1])):
+        if not is_rigid(Ti, tol=1e-6, row_tol=1e-8):
             raise _fault(f"waypoint {i} is not a finite rigid transform")
     return T
 

@@ -19,10 +19,12 @@ from pydantic import (
     model_validator,
 )
 
+from mmpa_bt.errors import ConfigurationError
+
 __all__ = ["URConfig", "URConfigError", "WorkspaceBox", "ur_config_from_robot_config"]
 
 
-class URConfigError(ValueError):
+class URConfigError(ConfigurationError, ValueError):
     """The ``ur`` section is missing or invalid; the text is ``<file>: ur.<field>: message``."""
 
 

@@ -15,7 +15,7 @@ script for every path. The streaming thread also checks the robot at every setpo
 stops within one period. Linear motions (``move_linear``) use ur_rtde's blended moveL
 path, asynchronously, with progress from getAsyncOperationProgressEx.
 
-Before every motion (nothing is sent when one fails; ``DriverError("EXECUTION_FAULT")``):
+Before every motion (nothing is sent when one fails; ``DriverError(ErrorCode.EXECUTION_FAULT)``):
 request shape and timing; no other motion running; freedrive off; both RTDE interfaces
 connected; robot mode RUNNING; safety mode NORMAL; no protective or emergency stop; the
 control script running; the receive timestamp advancing within ``freshness_s``; the first
@@ -49,17 +49,17 @@ import numpy as np
 
 from drivers.interfaces import ArmState, DriverError, MotionState, MotionStatus
 from drivers.ur import checks
-from drivers.ur.config import URConfig, ur_config_from_robot_config
+from drivers.ur.config import URConfig, URConfigError, ur_config_from_robot_config
 from drivers.ur.poses import T_from_ur_pose, ur_pose_from_T
+from mmpa_bt.errors import DriverFault
 from mmpa_bt.kinematics import URKinematics, kinematics_for
 from mmpa_bt.path import TaughtPath
+from mmpa_bt.reasons import ErrorCode
 
 __all__ = ["RobotMode", "SafetyMode", "URArm", "URConnectionError"]
 
 log = logging.getLogger(__name__)
 
-FAULT = "EXECUTION_FAULT"
-LOST = "DRIVER_LOST"
 CONNECTION_LOST_MESSAGE = "connection lost; send a new request"
 
 
@@ -101,12 +101,12 @@ def _name(enum: type[IntEnum], value: int) -> str:
         return f"UNKNOWN({value})"
 
 
-class URConnectionError(RuntimeError):
+class URConnectionError(DriverFault, RuntimeError):
     """The RTDE interfaces could not be created or set up (controller unreachable, remote
     control off, TCP offset refused)."""
 
 
-class _RTDEFailure(Exception):
+class _RTDEFailure(DriverFault):
     """A ur_rtde call raised; the text names the call."""
 
 
@@ -234,7 +234,7 @@ class URArm:
         try:
             kin = kinematics_for(cfg.arm_model)
         except ValueError as exc:
-            raise ValueError(f"{getattr(cfg, 'source', '<robot config>')}: arm_model: {exc}") from None
+            raise URConfigError(f"{getattr(cfg, 'source', '<robot config>')}: arm_model: {exc}") from None
         return cls(config, kin, control_factory=control_factory, receive_factory=receive_factory)
 
     # ------------------------------------------------------------------ rtde calls
@@ -308,7 +308,7 @@ class URArm:
         m = self._active
         if m is not None and m.state == MotionState.RUNNING:
             m.stop_event.set()
-            self._finish(m, MotionState.FAILED, FAULT, CONNECTION_LOST_MESSAGE)
+            self._finish(m, MotionState.FAILED, ErrorCode.EXECUTION_FAULT, CONNECTION_LOST_MESSAGE)
 
     def _robot_problem(self) -> str | None:
         """Why the arm may not move now (None: it may). Reads the receive interface and
@@ -378,10 +378,12 @@ class URArm:
         with self._lock:
             self._check_open()
             if not self._ensure_connection() and not self._connected():
-                raise DriverError(LOST, f"UR controller at {self.config.host} is not connected (reconnect failed)")
+                raise DriverError(
+                    ErrorCode.DRIVER_LOST,
+                    f"UR controller at {self.config.host} is not connected (reconnect failed)")
             stale = self._wait_fresh()
             if stale is not None:
-                raise DriverError(FAULT, stale)
+                raise DriverError(ErrorCode.EXECUTION_FAULT, stale)
             try:
                 q = self._read_vector("getActualQ")
                 qd = self._read_vector("getActualQd")
@@ -399,7 +401,7 @@ class URArm:
                     "runtime_state": int(self._r("getRuntimeState")),
                 }
             except (_RTDEFailure, ValueError, TypeError) as exc:
-                raise DriverError(FAULT, f"cannot read the arm state: {exc}") from None
+                raise DriverError(ErrorCode.EXECUTION_FAULT, f"cannot read the arm state: {exc}") from None
             self._fresh.observe(stamp)
             m = self._active
             running = m is not None and m.state == MotionState.RUNNING
@@ -411,37 +413,41 @@ class URArm:
 
     def _check_open(self) -> None:
         if self._closed:
-            raise DriverError(LOST, "the UR driver is closed")
+            raise DriverError(ErrorCode.DRIVER_LOST, "the UR driver is closed")
 
     def _preflight(self) -> np.ndarray:
         """Checks common to every motion; returns the current joints. Sends nothing."""
         self._check_open()
         m = self._active
         if m is not None and m.state == MotionState.RUNNING:
-            raise DriverError(FAULT, f"busy: motion {m.id} is running")
+            raise DriverError(ErrorCode.EXECUTION_FAULT, f"busy: motion {m.id} is running")
         if self._freedrive:
-            raise DriverError(FAULT, "freedrive is on: switch it off before a motion")
+            raise DriverError(ErrorCode.EXECUTION_FAULT, "freedrive is on: switch it off before a motion")
         if not self._ensure_connection():
-            raise DriverError(FAULT, "the connection to the UR controller was down: "
-                                     f"{'reconnected' if self._connected() else 'reconnect failed'}; "
-                                     "re-read the state and send a new request")
+            raise DriverError(
+                ErrorCode.EXECUTION_FAULT,
+                "the connection to the UR controller was down: "
+                f"{'reconnected' if self._connected() else 'reconnect failed'}; "
+                "re-read the state and send a new request")
         problem = self._robot_problem() or self._wait_fresh()
         if problem is not None:
-            raise DriverError(FAULT, problem)
+            raise DriverError(ErrorCode.EXECUTION_FAULT, problem)
         try:
             return self._read_vector("getActualQ")
         except _RTDEFailure as exc:
-            raise DriverError(FAULT, str(exc)) from None
+            raise DriverError(ErrorCode.EXECUTION_FAULT, str(exc)) from None
 
     def _safety_limits_joints(self, Q: np.ndarray) -> None:
         for i, q in enumerate(Q):
             try:
                 ok = self._c("isJointsWithinSafetyLimits", [float(v) for v in q])
             except _RTDEFailure as exc:
-                raise DriverError(FAULT, f"waypoint {i}: {exc}") from None
+                raise DriverError(ErrorCode.EXECUTION_FAULT, f"waypoint {i}: {exc}") from None
             if ok is not True:
-                raise DriverError(FAULT, f"waypoint {i} is outside the controller's safety limits "
-                                         f"(isJointsWithinSafetyLimits returned {ok!r})")
+                raise DriverError(
+                    ErrorCode.EXECUTION_FAULT,
+                    f"waypoint {i} is outside the controller's safety limits "
+                    f"(isJointsWithinSafetyLimits returned {ok!r})")
 
     def move_joints(self, q_waypoints: np.ndarray, t_s: np.ndarray) -> str:
         """Stream a timed joint trajectory with servoJ (see module doc); returns its id.
@@ -458,7 +464,7 @@ class URArm:
             self._safety_limits_joints(Q)
             problem = self._robot_problem()   # the safety checks took time: look once more
             if problem is not None:
-                raise DriverError(FAULT, problem)
+                raise DriverError(ErrorCode.EXECUTION_FAULT, problem)
             m = self._new_motion("joints", len(ts))
             m.thread = threading.Thread(target=self._stream_joints, args=(m, ts, qs), daemon=True,
                                         name=f"ur-servo-{m.id}")
@@ -469,7 +475,7 @@ class URArm:
         with self._lock:
             m = self._motions.get(motion_id)
             if m is None:
-                raise DriverError(FAULT, f"unknown motion id {motion_id!r}")
+                raise DriverError(ErrorCode.EXECUTION_FAULT, f"unknown motion id {motion_id!r}")
             return m.status()
 
     def stop(self) -> None:
@@ -541,7 +547,7 @@ class URArm:
         """Stop the arm and fail the motion (lock held)."""
         if m.state == MotionState.RUNNING:
             self._send_stop(m.kind)
-        self._finish(m, MotionState.FAILED, FAULT, message)
+        self._finish(m, MotionState.FAILED, ErrorCode.EXECUTION_FAULT, message)
 
     def _motion_must_end(self, m: _Motion) -> bool:
         """(lock held) True when ``m`` ends now: stopped or finished elsewhere, or a fault
@@ -580,7 +586,9 @@ class URArm:
                     if err <= cfg.goal_tolerance_rad:
                         ok = self._c("servoStop", cfg.stop_tool_acc_m_s2)
                         if ok is not True:
-                            return self._finish(m, MotionState.FAILED, FAULT, f"servoStop returned {ok!r} at the goal")
+                            return self._finish(
+                                m, MotionState.FAILED, ErrorCode.EXECUTION_FAULT,
+                                f"servoStop returned {ok!r} at the goal")
                         return self._finish(m, MotionState.SUCCEEDED)
                     if self._clock() > deadline:
                         return self._abort(m, f"the arm did not reach the last waypoint within "
@@ -612,7 +620,7 @@ class URArm:
             try:
                 p_now = self._read_vector("getActualTCPPose")[:3]
             except _RTDEFailure as exc:
-                raise DriverError(FAULT, str(exc)) from None
+                raise DriverError(ErrorCode.EXECUTION_FAULT, str(exc)) from None
             blends = checks.check_linear_motion(T, p_now, float(speed), float(acc), float(blend),
                                                 cfg.max_tcp_speed_m_s, cfg.max_tcp_acc_m_s2, cfg.max_blend_m,
                                                 cfg.workspace)
@@ -621,22 +629,26 @@ class URArm:
                 try:
                     ok = self._c("isPoseWithinSafetyLimits", pose)
                 except _RTDEFailure as exc:
-                    raise DriverError(FAULT, f"waypoint {i}: {exc}") from None
+                    raise DriverError(ErrorCode.EXECUTION_FAULT, f"waypoint {i}: {exc}") from None
                 if ok is not True:
-                    raise DriverError(FAULT, f"waypoint {i} is outside the controller's safety limits or out of "
-                                             f"reach (isPoseWithinSafetyLimits returned {ok!r})")
+                    raise DriverError(
+                        ErrorCode.EXECUTION_FAULT,
+                        f"waypoint {i} is outside the controller's safety limits or out of "
+                        f"reach (isPoseWithinSafetyLimits returned {ok!r})")
             problem = self._robot_problem()
             if problem is not None:
-                raise DriverError(FAULT, problem)
+                raise DriverError(ErrorCode.EXECUTION_FAULT, problem)
             try:
                 before = self._c("getAsyncOperationProgressEx")
                 op_before = int(before.operationId())
                 rows = [pose + [float(speed), float(acc), float(b)] for pose, b in zip(poses, blends)]
                 ok = self._c("moveL", rows, True)
             except _RTDEFailure as exc:
-                raise DriverError(FAULT, f"moveL path: {exc}") from None
+                raise DriverError(ErrorCode.EXECUTION_FAULT, f"moveL path: {exc}") from None
             if ok is not True:
-                raise DriverError(FAULT, f"moveL path returned {ok!r}: the controller refused the motion")
+                raise DriverError(
+                    ErrorCode.EXECUTION_FAULT,
+                    f"moveL path returned {ok!r}: the controller refused the motion")
             length = float(np.sum(np.linalg.norm(np.diff(np.vstack([p_now, T[:, :3, 3]]), axis=0), axis=1)))
             budget = 2.0 * (length / float(speed) + len(T) * float(speed) / float(acc)) + cfg.settle_timeout_s + 1.0
             m = self._new_motion("linear", len(T))
@@ -686,24 +698,26 @@ class URArm:
         limits and the controller's safety limits; None when there is no such solution."""
         T = np.asarray(T_base_tcp, dtype=float)
         if T.shape != (4, 4):
-            raise DriverError(FAULT, f"T_base_tcp must be 4x4, got shape {T.shape}")
+            raise DriverError(ErrorCode.EXECUTION_FAULT, f"T_base_tcp must be 4x4, got shape {T.shape}")
         T = checks.linear_request(T[None])[0]
         seed = np.asarray(q_seed, dtype=float)
         if seed.shape != (6,) or not np.all(np.isfinite(seed)):
-            raise DriverError(FAULT, f"q_seed must be 6 finite joint angles, got shape {seed.shape}")
+            raise DriverError(
+                ErrorCode.EXECUTION_FAULT,
+                f"q_seed must be 6 finite joint angles, got shape {seed.shape}")
         pose = ur_pose_from_T(T)
         with self._lock:
             self._check_open()
             if not self._connected():
                 self._ensure_connection()
-                raise DriverError(FAULT, "not connected to the UR controller")
+                raise DriverError(ErrorCode.EXECUTION_FAULT, "not connected to the UR controller")
             seed_list = [float(v) for v in seed]
             try:
                 if self._c("getInverseKinematicsHasSolution", pose, seed_list) is not True:
                     return None
                 q = self._c("getInverseKinematics", pose, seed_list)
             except _RTDEFailure as exc:
-                raise DriverError(FAULT, f"inverse kinematics: {exc}") from None
+                raise DriverError(ErrorCode.EXECUTION_FAULT, f"inverse kinematics: {exc}") from None
             arr = np.asarray(q if q is not None else [], dtype=float)
             if arr.shape != (6,) or not np.all(np.isfinite(arr)):
                 return None          # ur_rtde returns an empty list when it fails
@@ -714,7 +728,7 @@ class URArm:
                 if self._c("isJointsWithinSafetyLimits", [float(v) for v in arr]) is not True:
                     return None
             except _RTDEFailure as exc:
-                raise DriverError(FAULT, f"isJointsWithinSafetyLimits: {exc}") from None
+                raise DriverError(ErrorCode.EXECUTION_FAULT, f"isJointsWithinSafetyLimits: {exc}") from None
             return arr
 
     # ------------------------------------------------------------- freedrive
@@ -728,24 +742,28 @@ class URArm:
             if on:
                 m = self._active
                 if m is not None and m.state == MotionState.RUNNING:
-                    raise DriverError(FAULT, f"busy: motion {m.id} is running")
+                    raise DriverError(ErrorCode.EXECUTION_FAULT, f"busy: motion {m.id} is running")
                 if not self._ensure_connection():
-                    raise DriverError(FAULT, "the connection to the UR controller was down; try again")
+                    raise DriverError(
+                        ErrorCode.EXECUTION_FAULT,
+                        "the connection to the UR controller was down; try again")
                 problem = self._robot_problem()
                 if problem is not None:
-                    raise DriverError(FAULT, f"cannot enter freedrive: {problem}")
+                    raise DriverError(ErrorCode.EXECUTION_FAULT, f"cannot enter freedrive: {problem}")
                 name = "teachMode"
             else:
                 if not self._connected():
                     self._ensure_connection()
-                    raise DriverError(FAULT, "not connected to the UR controller: freedrive state unknown")
+                    raise DriverError(
+                        ErrorCode.EXECUTION_FAULT,
+                        "not connected to the UR controller: freedrive state unknown")
                 name = "endTeachMode"
             try:
                 ok = self._c(name)
             except _RTDEFailure as exc:
-                raise DriverError(FAULT, str(exc)) from None
+                raise DriverError(ErrorCode.EXECUTION_FAULT, str(exc)) from None
             if ok is not True:
-                raise DriverError(FAULT, f"{name}() returned {ok!r}")
+                raise DriverError(ErrorCode.EXECUTION_FAULT, f"{name}() returned {ok!r}")
             self._freedrive = bool(on)
 
     # -------------------------------------------------------------- recording
@@ -756,17 +774,19 @@ class URArm:
         cfg = self.config
         rate = cfg.recording_rate_hz if rate_hz is None else float(rate_hz)
         if not np.isfinite(rate) or rate <= 0 or rate > cfg.frequency_hz:
-            raise DriverError(FAULT, f"recording rate {rate_hz!r} Hz outside (0, {cfg.frequency_hz}] Hz")
+            raise DriverError(
+                ErrorCode.EXECUTION_FAULT,
+                f"recording rate {rate_hz!r} Hz outside (0, {cfg.frequency_hz}] Hz")
         with self._lock:
             self._check_open()
             if self._recording is not None:
-                raise DriverError(FAULT, "already recording")
+                raise DriverError(ErrorCode.EXECUTION_FAULT, "already recording")
             if not self._connected():
                 self._ensure_connection()
-                raise DriverError(FAULT, "not connected to the UR controller")
+                raise DriverError(ErrorCode.EXECUTION_FAULT, "not connected to the UR controller")
             stale = self._wait_fresh()
             if stale is not None:
-                raise DriverError(FAULT, stale)
+                raise DriverError(ErrorCode.EXECUTION_FAULT, stale)
             rec = _Recording(rate_hz=rate, max_samples=int(np.ceil(cfg.max_recording_s * rate)))
             rec.thread = threading.Thread(target=self._record, args=(rec,), daemon=True, name="ur-recording")
             self._recording = rec
@@ -810,16 +830,16 @@ class URArm:
         with self._lock:
             rec = self._recording
             if rec is None:
-                raise DriverError(FAULT, "not recording")
+                raise DriverError(ErrorCode.EXECUTION_FAULT, "not recording")
             rec.stop_event.set()
         if rec.thread is not None:
             rec.thread.join(5.0)
         with self._lock:
             self._recording = None
             if rec.fault is not None:
-                raise DriverError(FAULT, f"{rec.fault}: record the path again")
+                raise DriverError(ErrorCode.EXECUTION_FAULT, f"{rec.fault}: record the path again")
             if not rec.t:
-                raise DriverError(FAULT, "the recording has no samples")
+                raise DriverError(ErrorCode.EXECUTION_FAULT, "the recording has no samples")
             t = np.asarray(rec.t) - rec.t[0]
             return TaughtPath(t=t, T_base_tcp=np.stack(rec.T), q=np.stack(rec.q))
 

@@ -13,10 +13,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator
 
+from mmpa_bt.errors import DriverFault
 from mmpa_bt.robot_config import RobotConfig
 
 
-class ConnectionError_(RuntimeError):
+class RobotConnectionError(DriverFault, RuntimeError):
     """The drivers could not be reached (not alive within the timeout)."""
 
 
@@ -119,7 +120,7 @@ def connect_robot(cfg: RobotConfig, sim: SimOptions | None = None) -> Iterator[R
         stack.callback(clients.close)
         missing = clients.wait_alive(timeout_s)
         if missing:
-            raise ConnectionError_(f"driver(s) not alive within {timeout_s:.1f} s: {', '.join(missing)} "
+            raise RobotConnectionError(f"driver(s) not alive within {timeout_s:.1f} s: {', '.join(missing)} "
                                    f"(robot {cfg.robot_id!r}; are the drivers running?)")
         yield RobotConnection(robot_id=cfg.robot_id, clients=clients, session=session, timeout_s=timeout_s,
                               is_sim=world is not None, world=world, _publisher=publisher)

@@ -18,6 +18,7 @@ import numpy as np
 
 from drivers.interfaces import ArmState, DriverError, MotionState, MotionStatus
 from mmpa_bt.geometry import T_from_xyzrpy
+from mmpa_bt.reasons import ErrorCode
 from mmpa_bt.rgbd import Intrinsics, RGBDFrame
 from tests.fakes.clock import ManualClock  # noqa: F401  (re-exported for the bus tests)
 
@@ -91,9 +92,9 @@ class FakeArm(_Injectable):
         q_waypoints = np.asarray(q_waypoints, dtype=float)
         t_s = np.asarray(t_s, dtype=float)
         if len(t_s) != len(q_waypoints) or t_s[0] < 0 or np.any(np.diff(t_s) <= 0):
-            raise DriverError("EXECUTION_FAULT", "t_s must start >= 0 and increase strictly")
+            raise DriverError(ErrorCode.EXECUTION_FAULT, "t_s must start >= 0 and increase strictly")
         if self._moving():
-            raise DriverError("EXECUTION_FAULT", "a motion is already running")
+            raise DriverError(ErrorCode.EXECUTION_FAULT, "a motion is already running")
         self.q = self._q_now()
         motion = _Motion(f"m{next(self._ids)}", self.clock(), float(t_s[-1]), self.q.copy(), q_waypoints[-1].copy())
         self._motions[motion.id] = motion
@@ -104,7 +105,7 @@ class FakeArm(_Injectable):
         self._enter("motion_status")
         m = self._motions.get(motion_id)
         if m is None:
-            raise DriverError("EXECUTION_FAULT", f"unknown motion id {motion_id!r}")
+            raise DriverError(ErrorCode.EXECUTION_FAULT, f"unknown motion id {motion_id!r}")
         now = self.clock()
         return MotionStatus(id=m.id, state=m.state(now), progress=m.progress(now))
 
@@ -167,7 +168,7 @@ class FakeBase(_Injectable):
         self._enter("navigation_status")
         nav = self._navs.get(nav_id)
         if nav is None:
-            raise DriverError("NAV_FAILED", f"unknown navigation id {nav_id!r}")
+            raise DriverError(ErrorCode.NAV_FAILED, f"unknown navigation id {nav_id!r}")
         now = self.clock()
         return MotionStatus(id=nav.id, state=nav.state(now), progress=nav.progress(now))
 
@@ -175,7 +176,7 @@ class FakeBase(_Injectable):
         self._enter("cancel")
         nav = self._navs.get(nav_id)
         if nav is None:
-            raise DriverError("NAV_FAILED", f"unknown navigation id {nav_id!r}")
+            raise DriverError(ErrorCode.NAV_FAILED, f"unknown navigation id {nav_id!r}")
         if nav.stopped_at is None:
             nav.stopped_at = self.clock()
         self.cancelled.append(nav_id)

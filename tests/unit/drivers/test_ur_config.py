@@ -14,9 +14,9 @@ from drivers.ur.config import (
     ur_config_from_robot_config,
 )
 from mmpa_bt.kinematics import kinematics_for
-from mmpa_bt.robot_config import REPO_ROOT, load_robot_config
+from mmpa_bt.robot_config import CONFIGS, load_robot_config
 
-EXAMPLE = REPO_ROOT / "configs" / "robots" / "ur5e_d435_nav2.yaml"
+EXAMPLE = CONFIGS / "robots" / "ur5e_d435_nav2.yaml"
 
 
 @pytest.fixture(scope="module")

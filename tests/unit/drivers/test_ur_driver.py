@@ -18,7 +18,7 @@ from drivers.ur.poses import T_from_ur_pose, ur_pose_from_T
 from mmpa_bt.kinematics import UR5E, default_ur_joint_limits
 from mmpa_bt.path import TaughtPath
 from mmpa_bt.planning import JointLimits, plan_transfer
-from mmpa_bt.robot_config import REPO_ROOT, load_robot_config
+from mmpa_bt.robot_config import CONFIGS, load_robot_config
 from tests.fakes.clock import wait_until
 from tests.fakes.fake_rtde import FakeRTDE, FakeURController
 
@@ -460,7 +460,7 @@ def test_close_mid_motion_stops_it():
 # ------------------------------------------------------------ from robot config
 
 def test_from_robot_config_with_the_example_robot():
-    cfg = load_robot_config(REPO_ROOT / "configs" / "robots" / "ur5e_d435_nav2.yaml")
+    cfg = load_robot_config(CONFIGS / "robots" / "ur5e_d435_nav2.yaml")
     fake = FakeRTDE()
     arm = URArm.from_robot_config(cfg, control_factory=fake.control_factory, receive_factory=fake.receive_factory)
     try:

@@ -10,6 +10,7 @@ from drivers.bus import messages as protocol
 from drivers.bus.messages import ProtocolError
 from mmpa_bt.kinematics import UR5E
 from mmpa_bt.path import TaughtPath
+from mmpa_bt.reasons import ErrorCode
 
 
 def _wire(fields: dict) -> dict:
@@ -76,4 +77,4 @@ def test_recorded_path_messages():
 def test_arm_methods_list_the_teachable_ones():
     assert set(protocol.METHODS["arm"]) >= {"state", "move_joints", "motion_status", "stop", "ik", "move_linear",
                                             "set_freedrive", "start_recording", "stop_recording"}
-    assert protocol.NOT_SUPPORTED == "NOT_SUPPORTED"
+    assert ErrorCode.NOT_SUPPORTED == "NOT_SUPPORTED"

@@ -1,4 +1,4 @@
-"""The paper's experiment sites as scenes (map frame, z up, metres; same table as LAYOUT.md).
+"""The paper's experiment sites as scenes (map frame, z up, metres; the workbench's table).
 
 - Site 1 (plant extract workshop): the workbench (container with a valve, cups, small
   bottles, box, tapes with lettering) plus a second liquid container with its own valve and
@@ -14,16 +14,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from drivers.sim.scene import (
+from drivers.sim.scene.base import SceneObject
+from drivers.sim.scene.shapes import _box_obj, _cyl_obj, _cylinder, _side_px, _sphere
+from drivers.sim.scene.workbench import (
     PANEL_X,
     PANEL_Y,
     PANEL_Z,
     TABLE_TOP_Z,
-    SceneObject,
-    _box_obj,
-    _cyl_obj,
-    _side_px,
-    _sphere,
     _valve_objects,
     floor_object,
     table_objects,
@@ -88,8 +85,6 @@ def _lab_wall_texture(h: int, w: int, rng: np.random.Generator) -> np.ndarray:
 def site2_objects(cfg: WorldConfig, rng: np.random.Generator) -> list[SceneObject]:
     """Site 2: reagent bottles, droppers, waste container with drain valve, test tube stand."""
     import open3d as o3d
-
-    from drivers.sim.scene import _cylinder
 
     z0 = TABLE_TOP_Z
     texel = 0.002

@@ -15,19 +15,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from drivers.sim.scene import (
-    SceneObject,
-    _box,
-    _cylinder,
-    _Rz,
-    _sphere,
-    floor_object,
-    table_objects,
-)
+from drivers.sim.scene.base import SceneObject
+from drivers.sim.scene.shapes import _box, _cylinder, _Rz, _sphere
+from drivers.sim.scene.workbench import floor_object, table_objects
 from drivers.sim.textures import Decal, PlaneDecals, UniformColor, printed_sheet_texture
 from mmpa_bt.geometry import make_T
 
-__all__ = ["PLANE_RGB", "PLANE_X", "PLANE_Y", "RED_DOT", "SHEETS", "ablation_objects"]
+__all__ = ["ABLATION_SCENES", "PLANE_RGB", "PLANE_X", "PLANE_Y", "RED_DOT", "SHEETS", "ablation_objects"]
+
+#: The ablation scenes this module builds.
+ABLATION_SCENES: tuple[str, ...] = ("A.0", "A.1", "A.2", "A.3", "B.0", "B.1", "B.2", "B.3")
 
 PLANE_X = (0.55, 1.55)
 PLANE_Y = (-0.70, 0.70)
@@ -56,7 +53,7 @@ def _wedge(size, center, yaw_deg: float):
 
 def ablation_objects(scene: str, rng: np.random.Generator) -> list[SceneObject]:
     """The objects of ablation scene ``scene`` (A.0 .. B.3)."""
-    if scene not in ("A.0", "A.1", "A.2", "A.3", "B.0", "B.1", "B.2", "B.3"):
+    if scene not in ABLATION_SCENES:
         raise ValueError(f"not an ablation scene: {scene!r}")
     from drivers.sim.config import PLANE_TOP_Z
 

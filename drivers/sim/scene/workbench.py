@@ -1,28 +1,21 @@
-"""The simulator's scenes as Open3D triangle meshes with procedural colours.
+"""The demo workbench scene and the furniture the other scenes share (map frame, z up, metres).
 
-``build_scene(config)`` builds the scene named by ``config.scene``: the demo workbench
-(LAYOUT.md, here), the paper's sites (drivers.sim.scenes_sites), its ablation scenes
-(drivers.sim.scenes_ablation) or a user mesh (drivers.sim.scene_mesh).
-
-All geometry is in the map frame (z up, metres). ``Scene`` holds an Open3D
-``RaycastingScene`` and, per geometry id, the object's name and colour function
-(drivers.sim.textures): albedo at a hit point from a texture generated once with a
-fixed seed, so the world looks the same in every run, whatever the world's seed.
-
-Shading is Lambertian under a fixed light in the map frame (view independent), so
-a surface point's colour does not change with the viewpoint.
+Floor, a table (top and four legs), a back panel, a liquid container with a valve, cups,
+bottles, a box, a tray, a ball, a sticker and coloured tape strips. The paper's sites
+(drivers.sim.scene.sites) stand on the same table; the ablation scenes
+(drivers.sim.scene.ablation) use the same floor and table.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from drivers.sim.scene.base import TEXTURE_SEED, Scene, SceneObject
+from drivers.sim.scene.shapes import _box, _box_obj, _cyl_obj, _cylinder, _side_px, _sphere, _torus, _z_to
 from drivers.sim.textures import (
     ColorFn,
-    CylindricalMap,
     PlanarMap,
     TriplanarMap,
     checker_texture,
@@ -37,179 +30,14 @@ from drivers.sim.textures import (
 from mmpa_bt.geometry import inv_T, make_T
 
 if TYPE_CHECKING:
-    import open3d as o3d
-
     from drivers.sim.config import ValveLandmark, WorldConfig
 
 __all__ = [
-    "TEXTURE_SEED",
-    "Scene",
-    "SceneObject",
-    "build_scene",
     "build_workbench_scene",
     "floor_object",
-    "speed_bump_object",
     "table_objects",
     "workbench_objects",
 ]
-
-#: Textures are generated from this seed (independent of the world seed).
-TEXTURE_SEED = 20240607
-
-_AMBIENT = 0.6
-_DIFFUSE = 0.4
-_LIGHT_DIR_MAP = np.array([-0.35, 0.25, 1.0]) / np.linalg.norm([-0.35, 0.25, 1.0])
-_BACKGROUND_RGB = np.array([0.25, 0.25, 0.27], dtype=np.float32)
-
-
-@dataclass
-class SceneObject:
-    """One object: its name, its mesh in the map frame, and its colour function."""
-
-    name: str
-    mesh: o3d.geometry.TriangleMesh
-    color_fn: ColorFn
-
-
-@dataclass
-class Scene:
-    """A ray-castable scene: geometry id -> (name, colour function)."""
-
-    raycaster: o3d.t.geometry.RaycastingScene
-    color_fns: dict[int, ColorFn]
-    names: dict[int, str]
-    objects: list[SceneObject] = field(default_factory=list)
-    light_dir_map: np.ndarray = field(default_factory=lambda: _LIGHT_DIR_MAP.copy())
-    background_rgb: np.ndarray = field(default_factory=lambda: _BACKGROUND_RGB.copy())
-
-    @classmethod
-    def from_objects(cls, objects: list[SceneObject]) -> Scene:
-        import open3d as o3d
-
-        rc = o3d.t.geometry.RaycastingScene()
-        color_fns: dict[int, ColorFn] = {}
-        names: dict[int, str] = {}
-        for obj in objects:
-            gid = int(rc.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(obj.mesh)))
-            color_fns[gid] = obj.color_fn
-            names[gid] = obj.name
-        return cls(raycaster=rc, color_fns=color_fns, names=names, objects=list(objects))
-
-    def ids_of(self, prefix: str) -> list[int]:
-        """Geometry ids of the objects whose name starts with ``prefix``."""
-        return [gid for gid, n in self.names.items() if n.startswith(prefix)]
-
-    @property
-    def uses_primitives(self) -> bool:
-        """True when a colour function needs the hit triangle and its barycentric uv (mesh scenes)."""
-        return any(getattr(fn, "uses_primitives", False) for fn in self.color_fns.values())
-
-    def shade(self, points_map: np.ndarray, normals_map: np.ndarray, geometry_ids: np.ndarray,
-              primitive_ids: np.ndarray | None = None, primitive_uvs: np.ndarray | None = None) -> np.ndarray:
-        """RGB in [0, 1] (N, 3) of hit points: albedo of each object times Lambertian light.
-
-        A colour function with ``uses_primitives = True`` is called as
-        ``fn(points, normals, primitive_ids, primitive_uvs)`` (the hit triangle and its
-        barycentric coordinates from the ray cast); the others as ``fn(points, normals)``.
-        """
-        if points_map.shape[0] == 0:
-            return np.empty((0, 3), dtype=np.float32)
-        # uint8 ids sort by radix; a miss (INVALID_ID = 2**32 - 1) becomes 255, which has no colour fn
-        ids = geometry_ids.astype(np.uint8) if len(self.names) < 255 else geometry_ids
-        order = np.argsort(ids, kind="stable")          # radix sort for uint8
-        sorted_ids = ids[order]
-        P, N = points_map[order], normals_map[order]
-        albedo = np.empty((P.shape[0], 3), dtype=np.float32)
-        starts = np.flatnonzero(np.r_[True, sorted_ids[1:] != sorted_ids[:-1]])
-        ends = np.r_[starts[1:], sorted_ids.size]
-        for a, b in zip(starts, ends):
-            fn = self.color_fns.get(int(sorted_ids[a]))
-            if fn is None:
-                albedo[a:b] = self.background_rgb
-            elif getattr(fn, "uses_primitives", False):
-                sel = order[a:b]
-                albedo[a:b] = fn(P[a:b], N[a:b], primitive_ids[sel], primitive_uvs[sel])
-            else:
-                albedo[a:b] = fn(P[a:b], N[a:b])
-        out = np.empty_like(albedo)
-        out[order] = albedo
-        L = self.light_dir_map.astype(np.float32)
-        lam = normals_map[:, 0] * L[0] + normals_map[:, 1] * L[1] + normals_map[:, 2] * L[2]
-        np.clip(lam, 0.0, 1.0, out=lam)
-        return out * (_AMBIENT + _DIFFUSE * lam)[:, None]
-
-
-# ----------------------------------------------------------------------------- mesh helpers
-
-def _z_to(axis: np.ndarray) -> np.ndarray:
-    """A rotation taking local +z to ``axis`` (unit)."""
-    z = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
-    ref = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    x = np.cross(ref, z)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return np.stack([x, y, z], axis=1)
-
-
-def _Rz(yaw_deg: float) -> np.ndarray:
-    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-
-
-def _box(size, T_map_obj: np.ndarray) -> o3d.geometry.TriangleMesh:
-    """A box of ``size`` (m) centred on its local origin, placed by ``T_map_obj``."""
-    import open3d as o3d
-
-    sx, sy, sz = size
-    m = o3d.geometry.TriangleMesh.create_box(sx, sy, sz)
-    m.translate((-sx / 2, -sy / 2, -sz / 2))
-    m.transform(T_map_obj)
-    return m
-
-
-def _cylinder(radius: float, height: float, T_map_obj: np.ndarray, resolution: int = 48) -> o3d.geometry.TriangleMesh:
-    """A closed cylinder along local z, centred on its local origin."""
-    import open3d as o3d
-
-    m = o3d.geometry.TriangleMesh.create_cylinder(radius=radius, height=height, resolution=resolution, split=1)
-    m.transform(T_map_obj)
-    return m
-
-
-def _torus(radius: float, tube: float, T_map_obj: np.ndarray) -> o3d.geometry.TriangleMesh:
-    import open3d as o3d
-
-    m = o3d.geometry.TriangleMesh.create_torus(torus_radius=radius, tube_radius=tube,
-                                               radial_resolution=48, tubular_resolution=12)
-    m.transform(T_map_obj)
-    return m
-
-
-def _sphere(radius: float, T_map_obj: np.ndarray) -> o3d.geometry.TriangleMesh:
-    import open3d as o3d
-
-    m = o3d.geometry.TriangleMesh.create_sphere(radius=radius, resolution=24)
-    m.transform(T_map_obj)
-    return m
-
-
-def _cyl_obj(name: str, radius: float, height: float, center, tex: np.ndarray, texel_m: float,
-             cap_tex: np.ndarray | None = None, axis=(0.0, 0.0, 1.0)) -> SceneObject:
-    T = make_T(_z_to(np.asarray(axis)), center)
-    return SceneObject(name, _cylinder(radius, height, T),
-                       CylindricalMap(inv_T(T), radius, height / 2, tex, texel_m, cap_tex))
-
-
-def _box_obj(name: str, size, center, tex: np.ndarray, texel_m: float, yaw_deg: float = 0.0) -> SceneObject:
-    T = make_T(_Rz(yaw_deg), center)
-    return SceneObject(name, _box(size, T), TriplanarMap(inv_T(T), tex, texel_m))
-
-
-def _side_px(radius: float, texel_m: float) -> int:
-    return int(round(2 * np.pi * radius / texel_m))
-
-
-# ----------------------------------------------------------------------------- the workbench
 
 TABLE_TOP_Z = 0.50
 TABLE_X = (0.65, 1.45)
@@ -278,7 +106,7 @@ def table_objects(rng: np.random.Generator, x=TABLE_X, y=TABLE_Y, top_tex: np.nd
 
 
 def build_workbench_scene(config: WorldConfig | None = None) -> Scene:
-    """The LAYOUT.md workbench: floor, table (top + legs), back panel, container with valve,
+    """The demo workbench: floor, table (top + legs), back panel, container with valve,
     cups, bottles, a box, a tray, a ball, a sticker and coloured tape strips."""
     from drivers.sim.config import WorldConfig
 
@@ -287,7 +115,7 @@ def build_workbench_scene(config: WorldConfig | None = None) -> Scene:
 
 
 def workbench_objects(cfg: WorldConfig, rng: np.random.Generator) -> list[SceneObject]:
-    """The objects of the LAYOUT.md workbench (textures drawn from ``rng``)."""
+    """The objects of the demo workbench (textures drawn from ``rng``)."""
     z0 = TABLE_TOP_Z
     objs: list[SceneObject] = [floor_object(rng)]
     # Table top (wood, 1 mm texels) and four legs.
@@ -365,42 +193,3 @@ def workbench_objects(cfg: WorldConfig, rng: np.random.Generator) -> list[SceneO
                          checker_texture(100, 100, [(0.1, 0.1, 0.1), (0.95, 0.95, 0.95), (0.95, 0.85, 0.1)], 12), 0.001,
                          yaw_deg=10.0))
     return objs
-
-
-def speed_bump_object(config: WorldConfig) -> SceneObject | None:
-    """The terrain's speed bump (rubber: black with yellow stripes), or None."""
-    from drivers.sim.terrain import speed_bump_mesh
-
-    b = config.terrain.speed_bump
-    if b is None:
-        return None
-    T = make_T(_Rz(b.yaw_deg), (b.center_xy[0], b.center_xy[1], 0.0))
-    tex = stripes_texture(64, 256, (0.1, 0.1, 0.1), (0.9, 0.75, 0.1), 24, 90)
-    return SceneObject("speed_bump", speed_bump_mesh(b), TriplanarMap(inv_T(T), tex, 0.004))
-
-
-def build_scene(config: WorldConfig | None = None) -> Scene:
-    """The scene named by ``config.scene`` (drivers.sim.config.SCENE_NAMES), plus the terrain's
-    speed bump when there is one. Textures come from ``TEXTURE_SEED``, not the world's seed."""
-    from drivers.sim.config import WorldConfig
-
-    cfg = config if config is not None else WorldConfig()
-    rng = np.random.default_rng(TEXTURE_SEED)
-    if cfg.scene == "workbench":
-        objs = workbench_objects(cfg, rng)
-    elif cfg.scene in ("site1", "site2"):
-        from drivers.sim.scenes_sites import site1_objects, site2_objects
-
-        objs = site1_objects(cfg, rng) if cfg.scene == "site1" else site2_objects(cfg, rng)
-    elif cfg.scene == "mesh":
-        from drivers.sim.scene_mesh import mesh_scene_objects
-
-        objs = mesh_scene_objects(cfg.mesh, rng)
-    else:
-        from drivers.sim.scenes_ablation import ablation_objects
-
-        objs = ablation_objects(cfg.scene, rng)
-    bump = speed_bump_object(cfg)
-    if bump is not None:
-        objs.append(bump)
-    return Scene.from_objects(objs)

@@ -17,7 +17,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from drivers.sim.scene import SceneObject, floor_object
+from drivers.sim.scene.base import SceneObject
+from drivers.sim.scene.workbench import floor_object
 from drivers.sim.textures import sample_bilinear
 
 if TYPE_CHECKING:
