@@ -1,40 +1,52 @@
-"""Validated task spec -> py_trees tree, and drawings of the spec (ASCII, Graphviz DOT).
+"""The application's node types, validated task spec -> py_trees tree, and drawings of the spec.
+
+Every node type is declared once, on what builds it: a leaf on its behaviour class
+(``Navigate.NODE = NodeType("navigate", NodeKind.LEAF, NavigateParams)``), ``retry`` on
+``behaviors.retry.ReasonAwareRetry``, ``sequence`` and ``selector`` here. The registry is
+collected from those declarations: ``NODE_TYPES`` (name -> :class:`NodeType`, what
+``mmpa validate``, ``mmpa show`` and the runner hand to ``load_task(path, node_types=...)``)
+and ``BUILDERS`` (name -> builder), filled together by :func:`register_node` and
+:func:`register_behaviour` (a new node type: declare it on its class, register the class).
 
 A *builder* turns one :class:`~mmpa_bt.task.taskfile.NodeSpec` (with its already built
-children) into a py_trees behaviour. ``BUILDERS`` maps every registered node type to
-its builder; :func:`register_builder` adds or replaces one. The defaults:
+children) into a py_trees behaviour:
 
 - ``sequence`` -> ``py_trees.composites.Sequence(name, memory=True)``: a running child is
   resumed, finished children are not re-ticked.
 - ``selector`` -> ``py_trees.composites.Selector(name, memory=True)``: the recovery branch
   runs only after the first branch has failed, and is not re-entered while it runs.
 - ``retry`` -> ``behaviors.retry.ReasonAwareRetry(name, child, attempts, on_event=ctx.emit)``.
-- leaves -> ``Cls(name=..., ctx=..., params=...)`` from ``behaviors.*`` (``navigate`` ->
+- leaves -> ``Cls(name=..., ctx=..., params=...)`` of the behaviour class (``navigate`` ->
   ``Navigate``, ``ipe`` -> ``IPEIteration``, ``adapt_path`` -> ``AdaptPath``,
   ``plan_and_execute`` -> ``PlanAndExecute``, ``stop_arm`` / ``move_named`` / ``fail`` ->
   ``behaviors.safety.StopArm`` / ``MoveNamed`` / ``Fail``).
 
 A node's py_trees name is its ``name`` parameter, else its type (names need not be
-unique). Behaviour modules and py_trees are imported only when a tree is built, so the
-renderers (``mmpa show``) need neither.
+unique). The renderers draw from the spec alone (labels: ``NodeParams.describe()``).
 """
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any, Callable, Mapping
+from collections.abc import Callable, Mapping
+from typing import Any
 
-from mmpa_bt.task.nodes import NODE_TYPES, NodeKind
+import py_trees
+
+from behaviors.adapt_path import AdaptPath
+from behaviors.ipe import IPEIteration
+from behaviors.navigate import Navigate
+from behaviors.plan_and_execute import PlanAndExecute
+from behaviors.retry import ReasonAwareRetry
+from behaviors.safety import Fail, MoveNamed, StopArm
+from mmpa_bt.errors import TaskDefinitionError
+from mmpa_bt.task.nodes import NodeKind, NodeType, SelectorParams, SequenceParams
 from mmpa_bt.task.taskfile import NodeSpec, TaskSpec
 
-if TYPE_CHECKING:
-    import py_trees
-
 #: ``builder(spec, ctx, children) -> behaviour``; ``children`` are already built, in order.
-Builder = Callable[[NodeSpec, Any, "list[py_trees.behaviour.Behaviour]"], "py_trees.behaviour.Behaviour"]
+Builder = Callable[[NodeSpec, Any, "list[py_trees.behaviour.Behaviour]"], py_trees.behaviour.Behaviour]
 
 
-class TreeBuildError(Exception):
+class TreeBuildError(TaskDefinitionError):
     """The spec cannot be built (e.g. a node type without a builder); lists every node."""
 
     def __init__(self, problems: list[str]):
@@ -44,72 +56,98 @@ class TreeBuildError(Exception):
 
 # --------------------------------------------------------------------------- builders
 
+SEQUENCE = NodeType("sequence", NodeKind.COMPOSITE, SequenceParams)
+SELECTOR = NodeType("selector", NodeKind.COMPOSITE, SelectorParams)
 
-def build_sequence(spec: NodeSpec, ctx: Any, children: list) -> "py_trees.behaviour.Behaviour":
-    import py_trees
 
+def build_sequence(spec: NodeSpec, ctx: Any, children: list) -> py_trees.behaviour.Behaviour:
     return py_trees.composites.Sequence(name=spec.name, memory=True, children=children)
 
 
-def build_selector(spec: NodeSpec, ctx: Any, children: list) -> "py_trees.behaviour.Behaviour":
-    import py_trees
-
+def build_selector(spec: NodeSpec, ctx: Any, children: list) -> py_trees.behaviour.Behaviour:
     return py_trees.composites.Selector(name=spec.name, memory=True, children=children)
 
 
-def build_retry(spec: NodeSpec, ctx: Any, children: list) -> "py_trees.behaviour.Behaviour":
-    from behaviors.retry import ReasonAwareRetry
-
+def build_retry(spec: NodeSpec, ctx: Any, children: list) -> py_trees.behaviour.Behaviour:
     (child,) = children
     return ReasonAwareRetry(name=spec.name, child=child,
                             attempts=spec.params.attempts,  # type: ignore[attr-defined]
                             on_event=ctx.emit)
 
 
-def leaf_builder(module: str, class_name: str) -> Builder:
-    """Builder for a leaf behaviour ``module.class_name(name=, ctx=, params=)`` (lazy import)."""
+def leaf_builder(cls: type[py_trees.behaviour.Behaviour]) -> Builder:
+    """Builder for a leaf behaviour class: ``cls(name=, ctx=, params=)``."""
 
-    def build(spec: NodeSpec, ctx: Any, children: list) -> "py_trees.behaviour.Behaviour":
-        cls = getattr(importlib.import_module(module), class_name)
-        return cls(name=spec.name, ctx=ctx, params=spec.params)
+    def build(spec: NodeSpec, ctx: Any, children: list) -> py_trees.behaviour.Behaviour:
+        return cls(name=spec.name, ctx=ctx, params=spec.params)  # type: ignore[call-arg]
 
-    build.__name__ = f"build_{class_name}"
+    build.__name__ = f"build_{cls.__name__}"
     build.__qualname__ = build.__name__
     return build
 
 
-BUILDERS: dict[str, Builder] = {
-    "sequence": build_sequence,
-    "selector": build_selector,
-    "retry": build_retry,
-    "navigate": leaf_builder("behaviors.navigate", "Navigate"),
-    "ipe": leaf_builder("behaviors.ipe", "IPEIteration"),
-    "adapt_path": leaf_builder("behaviors.adapt_path", "AdaptPath"),
-    "plan_and_execute": leaf_builder("behaviors.plan_and_execute", "PlanAndExecute"),
-    "stop_arm": leaf_builder("behaviors.safety", "StopArm"),
-    "move_named": leaf_builder("behaviors.safety", "MoveNamed"),
-    "fail": leaf_builder("behaviors.safety", "Fail"),
-}
+# -------------------------------------------------------------------------- registry
+
+#: The node types a task tree may use, in registration order ("known: ..." lists them so).
+NODE_TYPES: dict[str, NodeType] = {}
+#: The builder of every node type in ``NODE_TYPES`` (same keys).
+BUILDERS: dict[str, Builder] = {}
 
 
-def register_builder(node_type: str, builder: Builder) -> None:
-    """Use ``builder`` for ``node_type`` (which must be registered in ``mmpa_bt.task.nodes``)."""
-    if node_type not in NODE_TYPES:
-        raise ValueError(f"unknown node type {node_type!r}: register it with "
-                         "mmpa_bt.task.nodes.register_node first")
-    BUILDERS[node_type] = builder
+def register_node(node_type: NodeType, builder: Builder, *, replace: bool = False) -> NodeType:
+    """Add ``node_type`` and its ``builder`` to the registry; returns ``node_type``.
+
+    Raises ValueError when the name is taken (unless ``replace``).
+    """
+    if not isinstance(node_type, NodeType):
+        raise ValueError(f"expected a NodeType, got {type(node_type).__name__}")
+    if node_type.name in NODE_TYPES and not replace:
+        raise ValueError(f"node type {node_type.name!r} is already registered")
+    NODE_TYPES[node_type.name] = node_type
+    BUILDERS[node_type.name] = builder
+    return node_type
+
+
+def register_behaviour(
+    cls: type[py_trees.behaviour.Behaviour], builder: Builder | None = None, *, replace: bool = False
+) -> NodeType:
+    """Register the node type declared on behaviour class ``cls`` (its ``NODE``).
+
+    A leaf is built as ``cls(name=, ctx=, params=)`` unless ``builder`` is given; a
+    composite or decorator needs its ``builder`` (it takes children). Raises ValueError
+    when ``cls`` declares no node type, a non-leaf comes without a builder, or the name
+    is taken (unless ``replace``).
+    """
+    node_type = getattr(cls, "NODE", None)
+    if not isinstance(node_type, NodeType):
+        raise ValueError(f"{cls.__name__} declares no node type: give it NODE = NodeType(...)")
+    if builder is None:
+        if node_type.kind is not NodeKind.LEAF:
+            raise ValueError(f"node type {node_type.name!r} is a {node_type.kind.value}: "
+                             "register it with its builder")
+        builder = leaf_builder(cls)
+    return register_node(node_type, builder, replace=replace)
+
+
+register_node(SEQUENCE, build_sequence)
+register_node(SELECTOR, build_selector)
+register_behaviour(ReasonAwareRetry, build_retry)
+for _cls in (Navigate, IPEIteration, AdaptPath, PlanAndExecute, StopArm, MoveNamed, Fail):
+    register_behaviour(_cls)
+del _cls
+
+
+# ----------------------------------------------------------------------------- build
 
 
 def build_tree(
     spec: TaskSpec | NodeSpec, ctx: Any, builders: Mapping[str, Builder] | None = None
-) -> "py_trees.behaviour.Behaviour":
+) -> py_trees.behaviour.Behaviour:
     """Build the py_trees tree of ``spec`` for the robot context ``ctx``; returns the root.
 
     ``builders`` overrides ``BUILDERS`` (tests, other robots). Every node is checked to
     have a builder before anything is built; raises :class:`TreeBuildError` otherwise.
     """
-    import py_trees
-
     table = BUILDERS if builders is None else builders
     root = spec.tree if isinstance(spec, TaskSpec) else spec
     missing = [f"{node.pos}: no builder for node type '{node.type}'"
@@ -136,7 +174,7 @@ def node_label(node: NodeSpec) -> str:
     parts = [node.type]
     if node.params.name:
         parts.append(f'"{node.params.name}"')
-    details = node.node_type.describe_params(node.params)
+    details = node.params.describe()
     if details:
         parts.append(details)
     return "  ".join(parts)
@@ -203,7 +241,7 @@ def render_dot(spec: TaskSpec | NodeSpec) -> str:
         label_lines = [node.type]
         if node.params.name:
             label_lines.append(node.params.name)
-        details = node.node_type.describe_params(node.params)
+        details = node.params.describe()
         if details:
             label_lines.append(details)
         out.append(f"  {node_id} [label={_dot_quote(chr(10).join(label_lines))}, "

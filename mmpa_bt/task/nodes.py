@@ -1,8 +1,11 @@
-"""Node types of the task tree and their typed parameter schemas.
+"""Node types of the task tree: the :class:`NodeType` descriptor and the parameter schemas.
 
-This module is the registry that the task file (``taskfile.py``) validates against and
-that the tree builder (``tree.py``) and the renderers draw from. It is pure: pydantic
-only, no py_trees, so ``mmpa validate`` stays fast.
+A node type is declared once, on what builds it (the BehaviorTree.CPP ``providedPorts``
+idea): a leaf on its behaviour class, e.g. ``Navigate.NODE = NodeType("navigate",
+NodeKind.LEAF, NavigateParams)``. The application collects the declarations into its
+registry (``mmpa_bt.app.tree.NODE_TYPES``) and hands it to the task file
+(``taskfile.load_task(path, node_types=...)``). This module is pure: pydantic only, no
+py_trees, no registry, so ``mmpa validate`` stays fast.
 
 Every node type has a *kind*:
 
@@ -16,11 +19,20 @@ parameter model holds everything else. All parameter models forbid unknown keys,
 strict (a quoted ``"120"`` is not a number, ``true`` is not an integer), reject
 ``inf``/``nan`` and are frozen. Units are part of the names (``timeout_s``,
 ``translation_m``, ``rotation_deg``); ``speed_scale`` is a fraction of the robot's
-joint velocity and acceleration limits.
+joint velocity and acceleration limits. ``describe()`` of a parameter model is the
+one-line summary that ``mmpa show`` prints beside the node type (e.g. ``x5``).
 
-Adding a node type is one call::
+Adding a node type: a parameter model here (or beside the behaviour), the declaration
+on the behaviour class, and ``mmpa_bt.app.tree.register_behaviour(Cls)``::
 
-    register_node("wait", NodeKind.LEAF, WaitParams, describe=lambda p: f"{p.duration_s:g} s")
+    class WaitParams(NodeParams):
+        duration_s: float = Field(gt=0)
+
+        def describe(self) -> str:
+            return f"{self.duration_s:g} s"
+
+    class Wait(RobotBehaviour):
+        NODE = NodeType("wait", NodeKind.LEAF, WaitParams)
 """
 
 from __future__ import annotations
@@ -29,9 +41,11 @@ import keyword
 import re
 from dataclasses import dataclass
 from enum import Enum
-from typing import Annotated, Callable
+from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from mmpa_bt.ipe import Alpha
 
 
 class NodeKind(str, Enum):
@@ -68,6 +82,21 @@ class NodeParams(BaseModel):
         if value is not None and any(ord(ch) < 32 or ord(ch) == 127 for ch in value):
             raise ValueError("must be one line without control characters")
         return value
+
+    def describe(self) -> str:
+        """``key value`` for every parameter that differs from its default (name excluded)."""
+        parts = []
+        for field_name, field in type(self).model_fields.items():
+            if field_name == "name":
+                continue
+            value = getattr(self, field_name)
+            if field.is_required() or value != field.get_default(call_default_factory=True):
+                parts.append(f"{field_name} {value}")
+        return ", ".join(parts)
+
+
+def _fmt_num(value: float) -> str:
+    return f"{value:g}"
 
 
 class _NamedPoseRef:
@@ -112,20 +141,17 @@ class RetryParams(NodeParams):
 
     attempts: int = Field(ge=1)
 
+    def describe(self) -> str:
+        return f"x{self.attempts}"
+
 
 class NavigateParams(NodeParams):
     """``navigate``: drive the mobile base to the bundle's taught parking pose."""
 
     timeout_s: float = Field(default=120.0, gt=0)
 
-
-class AlphaParams(BaseModel):
-    """IPE convergence threshold alpha on the camera offset dT_C."""
-
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
-
-    translation_m: float = Field(default=0.002, gt=0)
-    rotation_deg: float = Field(default=0.5, gt=0)
+    def describe(self) -> str:
+        return f"timeout {_fmt_num(self.timeout_s)} s"
 
 
 class BaseOffsetLimits(BaseModel):
@@ -148,7 +174,7 @@ class IPEParams(NodeParams):
     arm moves on it.
     """
 
-    alpha: AlphaParams = Field(default_factory=AlphaParams)
+    alpha: Alpha = Field(default_factory=Alpha)   # the one type of alpha (mmpa_bt.ipe)
     max_base_offset: BaseOffsetLimits = Field(default_factory=BaseOffsetLimits)
     search_yaw_deg: list[float] = Field(
         default_factory=lambda: [25.0, -25.0], max_length=8,
@@ -165,6 +191,14 @@ class IPEParams(NodeParams):
             raise ValueError(f"search angles must be non-zero and within +-90 deg, got {bad}")
         return v
 
+    def describe(self) -> str:
+        search = "/".join(f"{a:+g}" for a in self.search_yaw_deg)
+        return (
+            f"alpha {self.alpha.translation_m * 1000:.1f} mm / {_fmt_num(self.alpha.rotation_deg)} deg, "
+            + (f"search {search} deg, " if search else "")
+            + f"timeout {_fmt_num(self.timeout_s)} s"
+        )
+
 
 class AdaptPathParams(NodeParams):
     """``adapt_path``: transform the taught TCP path by the estimated base offset dT_B."""
@@ -176,11 +210,17 @@ class PlanAndExecuteParams(NodeParams):
     speed_scale: float = Field(default=0.5, gt=0, le=1)
     timeout_s: float = Field(default=300.0, gt=0)
 
+    def describe(self) -> str:
+        return f"speed {_fmt_num(self.speed_scale)}, timeout {_fmt_num(self.timeout_s)} s"
+
 
 class StopArmParams(NodeParams):
     """``stop_arm``: stop any arm motion; succeeds once the arm reports standstill."""
 
     timeout_s: float = Field(default=5.0, gt=0)
+
+    def describe(self) -> str:
+        return f"timeout {_fmt_num(self.timeout_s)} s"
 
 
 class MoveNamedParams(NodeParams):
@@ -190,143 +230,45 @@ class MoveNamedParams(NodeParams):
     speed_scale: float = Field(default=0.5, gt=0, le=1)
     timeout_s: float = Field(default=60.0, gt=0)
 
+    def describe(self) -> str:
+        return f"pose {self.pose}, speed {_fmt_num(self.speed_scale)}, timeout {_fmt_num(self.timeout_s)} s"
+
 
 class FailParams(NodeParams):
     """``fail``: always fails, keeping the failure reason already on the blackboard."""
 
 
-# -------------------------------------------------------------------------- registry
+# ------------------------------------------------------------------------ node type
 
 
-Describe = Callable[[NodeParams], str]
+_NODE_NAME_RE = re.compile(r"^[a-z][a-z0-9_]*$")
 
 
 @dataclass(frozen=True)
 class NodeType:
-    """A registered node type: its task-file name, kind and parameter model.
+    """A node type: its task-file name (lower_snake_case), kind and parameter model.
 
-    ``describe`` renders the key parameters for ``mmpa show`` (e.g. ``x5``).
+    Declared on the class that builds it (``NODE = NodeType(...)``). Raises ValueError for
+    a bad name or kind, a parameter model that does not derive from :class:`NodeParams`,
+    or one that uses a structural key (``children``/``child``) as a parameter.
     """
 
     name: str
     kind: NodeKind
     params_model: type[NodeParams]
-    describe: Describe
+
+    def __post_init__(self) -> None:
+        name, model = self.name, self.params_model
+        if not (isinstance(name, str) and _NODE_NAME_RE.match(name)) or keyword.iskeyword(name):
+            raise ValueError(f"node type name {name!r} must be lower_snake_case")
+        object.__setattr__(self, "kind", NodeKind(self.kind))  # also accepts "leaf" etc.
+        if not (isinstance(model, type) and issubclass(model, NodeParams)):
+            raise ValueError(f"params model of {name!r} must derive from NodeParams")
+        clash = STRUCTURAL_KEYS & set(model.model_fields)
+        if clash:
+            raise ValueError(f"params model of {name!r} uses structural key(s) {sorted(clash)}")
 
     @property
     def param_names(self) -> list[str]:
         """Parameter keys the task file may use for this node (structural keys excluded)."""
         return list(self.params_model.model_fields)
-
-    def describe_params(self, params: NodeParams) -> str:
-        return self.describe(params)
-
-
-NODE_TYPES: dict[str, NodeType] = {}
-
-_NODE_NAME_RE = re.compile(r"^[a-z][a-z0-9_]*$")
-
-
-def _fmt_num(value: float) -> str:
-    return f"{value:g}"
-
-
-def describe_default(params: NodeParams) -> str:
-    """``key value`` for every parameter that differs from its default (name excluded)."""
-    parts = []
-    for field_name, field in type(params).model_fields.items():
-        if field_name == "name":
-            continue
-        value = getattr(params, field_name)
-        if field.is_required() or value != field.get_default(call_default_factory=True):
-            parts.append(f"{field_name} {value}")
-    return ", ".join(parts)
-
-
-def register_node(
-    name: str,
-    kind: NodeKind | str,
-    params_model: type[NodeParams],
-    *,
-    describe: Describe | None = None,
-    replace: bool = False,
-) -> NodeType:
-    """Register a node type under ``name`` (lower_snake_case) and return it.
-
-    Raises ValueError for a bad name, a duplicate (unless ``replace``), a parameter
-    model that does not derive from :class:`NodeParams`, or one that uses a structural
-    key (``children``/``child``) as a parameter.
-    """
-    if not _NODE_NAME_RE.match(name) or keyword.iskeyword(name):
-        raise ValueError(f"node type name {name!r} must be lower_snake_case")
-    if name in NODE_TYPES and not replace:
-        raise ValueError(f"node type {name!r} is already registered")
-    if not (isinstance(params_model, type) and issubclass(params_model, NodeParams)):
-        raise ValueError(f"params model of {name!r} must derive from NodeParams")
-    clash = STRUCTURAL_KEYS & set(params_model.model_fields)
-    if clash:
-        raise ValueError(f"params model of {name!r} uses structural key(s) {sorted(clash)}")
-    node_type = NodeType(name, NodeKind(kind), params_model, describe or describe_default)
-    NODE_TYPES[name] = node_type
-    return node_type
-
-
-def get_node_type(name: str) -> NodeType:
-    """The registered node type ``name``; KeyError if unknown."""
-    return NODE_TYPES[name]
-
-
-# ------------------------------------------------------------------ describers
-
-
-def _describe_retry(p: NodeParams) -> str:
-    assert isinstance(p, RetryParams)
-    return f"x{p.attempts}"
-
-
-def _describe_navigate(p: NodeParams) -> str:
-    assert isinstance(p, NavigateParams)
-    return f"timeout {_fmt_num(p.timeout_s)} s"
-
-
-def _describe_ipe(p: NodeParams) -> str:
-    assert isinstance(p, IPEParams)
-    search = "/".join(f"{a:+g}" for a in p.search_yaw_deg)
-    return (
-        f"alpha {p.alpha.translation_m * 1000:.1f} mm / {_fmt_num(p.alpha.rotation_deg)} deg, "
-        + (f"search {search} deg, " if search else "")
-        + f"timeout {_fmt_num(p.timeout_s)} s"
-    )
-
-
-def _describe_plan_and_execute(p: NodeParams) -> str:
-    assert isinstance(p, PlanAndExecuteParams)
-    return f"speed {_fmt_num(p.speed_scale)}, timeout {_fmt_num(p.timeout_s)} s"
-
-
-def _describe_stop_arm(p: NodeParams) -> str:
-    assert isinstance(p, StopArmParams)
-    return f"timeout {_fmt_num(p.timeout_s)} s"
-
-
-def _describe_move_named(p: NodeParams) -> str:
-    assert isinstance(p, MoveNamedParams)
-    return f"pose {p.pose}, speed {_fmt_num(p.speed_scale)}, timeout {_fmt_num(p.timeout_s)} s"
-
-
-def _describe_nothing(p: NodeParams) -> str:
-    return ""
-
-
-register_node("sequence", NodeKind.COMPOSITE, SequenceParams, describe=_describe_nothing)
-register_node("selector", NodeKind.COMPOSITE, SelectorParams, describe=_describe_nothing)
-register_node("retry", NodeKind.DECORATOR, RetryParams, describe=_describe_retry)
-register_node("navigate", NodeKind.LEAF, NavigateParams, describe=_describe_navigate)
-register_node("ipe", NodeKind.LEAF, IPEParams, describe=_describe_ipe)
-register_node("adapt_path", NodeKind.LEAF, AdaptPathParams, describe=_describe_nothing)
-register_node(
-    "plan_and_execute", NodeKind.LEAF, PlanAndExecuteParams, describe=_describe_plan_and_execute
-)
-register_node("stop_arm", NodeKind.LEAF, StopArmParams, describe=_describe_stop_arm)
-register_node("move_named", NodeKind.LEAF, MoveNamedParams, describe=_describe_move_named)
-register_node("fail", NodeKind.LEAF, FailParams, describe=_describe_nothing)

@@ -13,10 +13,11 @@ The format is DESIGN.md §5::
           - retry: {attempts: 5, child: {ipe: {}}}
           - fail:                    # null parameters = all defaults
 
-A node is a mapping with exactly one key, its type (see ``mmpa_bt.task.nodes``), whose value
-is the node's parameters (a mapping, or empty for defaults); a bare type name
-(``- adapt_path``) is accepted as shorthand for ``- adapt_path: {}``. Composites take
-``children`` (a list of at least one node), decorators one ``child`` node, leaves none.
+A node is a mapping with exactly one key, its type (one of the ``node_types`` the caller
+passes; the application's are ``mmpa_bt.app.tree.NODE_TYPES``), whose value is the node's
+parameters (a mapping, or empty for defaults); a bare type name (``- adapt_path``) is
+accepted as shorthand for ``- adapt_path: {}``. Composites take ``children`` (a list of
+at least one node), decorators one ``child`` node, leaves none.
 
 Parsing composes the YAML with ``yaml.SafeLoader`` (no Python objects are ever
 constructed) and keeps the line and column of every key and value. The whole file is
@@ -26,24 +27,27 @@ the plain YAML scalars/collections (``!!python/object``, ``!!binary``, custom ``
 aliases/anchors (``*ref``), merge keys (``<<``), duplicate keys and non-string keys.
 
 Public: :func:`load_task` (raises :class:`TaskFileError`) and :func:`validate_task`
-(returns the list of problems). Imports only stdlib, yaml and pydantic.
+(returns the list of problems); both take the node types a tree may use as ``node_types``
+(name -> :class:`~mmpa_bt.task.nodes.NodeType`, in the order "known: ..." lists them).
+Imports only stdlib, yaml and pydantic.
 """
 
 from __future__ import annotations
 
 import difflib
 import re
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any
 
 import yaml
 from pydantic import BaseModel, ValidationError
 from yaml.constructor import SafeConstructor
 from yaml.nodes import MappingNode, Node, ScalarNode, SequenceNode
 
+from mmpa_bt.errors import TaskDefinitionError
 from mmpa_bt.task.nodes import (
-    NODE_TYPES,
     STRUCTURAL_KEYS,
     NodeKind,
     NodeParams,
@@ -85,7 +89,7 @@ class Problem:
         return f"{self.file}:{self.line}:{self.col}: {self.message}"
 
 
-class TaskFileError(Exception):
+class TaskFileError(TaskDefinitionError):
     """The task file is invalid; ``problems`` lists everything that is wrong."""
 
     def __init__(self, problems: Sequence[Problem]):
@@ -107,7 +111,7 @@ class SourcePos:
 
 @dataclass(frozen=True)
 class NodeSpec:
-    """A validated tree node: registered type, its parameters, children and position."""
+    """A validated tree node: its node type's name and kind, parameters, children, position."""
 
     type: str
     kind: NodeKind
@@ -119,10 +123,6 @@ class NodeSpec:
     def name(self) -> str:
         """Display name: the ``name`` parameter, else the node type."""
         return self.params.name or self.type
-
-    @property
-    def node_type(self) -> NodeType:
-        return NODE_TYPES[self.type]
 
     def walk(self) -> Iterator[NodeSpec]:
         """This node and all its descendants, depth first, in file order."""
@@ -195,12 +195,14 @@ class _Analysis:
         self,
         label: str,
         base_dir: Path,
+        node_types: Mapping[str, NodeType],
         named_poses: set[str] | None,
         check_bundle: BundleCheck | None,
         require_bundle: bool,
     ):
         self.label = label
         self.base_dir = base_dir
+        self.node_types = node_types
         self.named_poses = named_poses
         self.check_bundle = check_bundle
         self.require_bundle = require_bundle
@@ -400,10 +402,10 @@ class _Analysis:
                      f"'navigate: {{timeout_s: 120}}'), got {_kind_of(node)}")
             return None
 
-        node_type = NODE_TYPES.get(type_name)
+        node_type = self.node_types.get(type_name)
         if node_type is None:
-            hint = _suggest(type_name, list(NODE_TYPES)) or (
-                " (known: " + ", ".join(NODE_TYPES) + ")"
+            hint = _suggest(type_name, list(self.node_types)) or (
+                " (known: " + ", ".join(self.node_types) + ")"
             )
             self.add(type_key, f"unknown node type '{type_name}'{hint}")
             # keep looking for problems in what it would have contained
@@ -449,12 +451,12 @@ class _Analysis:
 
     def pick_type_key(self, entries: list[tuple[str, Node, Node]]) -> tuple[str, Node, Node]:
         """Choose the node-type key of a node mapping; report any other keys."""
-        primary = next((e for e in entries if e[0] in NODE_TYPES), entries[0])
-        primary_type = NODE_TYPES.get(primary[0])
+        primary = next((e for e in entries if e[0] in self.node_types), entries[0])
+        primary_type = self.node_types.get(primary[0])
         for key, key_node, _ in entries:
             if key_node is primary[1]:
                 continue
-            if key in NODE_TYPES:
+            if key in self.node_types:
                 self.add(key_node, f"a node has exactly one type key, found '{primary[0]}' and "
                          f"'{key}': put each node in its own list item ('- {key}: ...')")
             elif primary_type is not None and (
@@ -465,7 +467,7 @@ class _Analysis:
             else:
                 self.add(key_node, f"unexpected key '{key}' beside node type '{primary[0]}': "
                          "a node mapping has exactly one key, its type"
-                         + _suggest(key, list(NODE_TYPES)))
+                         + _suggest(key, list(self.node_types)))
         return primary
 
     def check_structure(
@@ -658,6 +660,7 @@ class _Outcome:
 
 def _analyse(
     path: str | Path,
+    node_types: Mapping[str, NodeType],
     named_poses: set[str] | None,
     check_bundle: BundleCheck | None,
     require_bundle: bool,
@@ -675,7 +678,7 @@ def _analyse(
     except OSError as exc:
         return _Outcome(None, [Problem(label, None, None, f"cannot read: {exc.strerror}")])
 
-    analysis = _Analysis(label, file_path.resolve().parent, named_poses, check_bundle,
+    analysis = _Analysis(label, file_path.resolve().parent, node_types, named_poses, check_bundle,
                          require_bundle)
     loader = _TaskLoader(text)
     try:
@@ -706,16 +709,20 @@ def validate_task(
     check_bundle: BundleCheck | None = None,
     named_poses: set[str] | None = None,
     require_bundle: bool = True,
+    *,
+    node_types: Mapping[str, NodeType],
 ) -> list[Problem]:
     """Every problem in the task file at ``path`` (empty list: valid).
 
+    ``node_types``: the node types the tree may use, by task-file name (the
+    application's registry ``mmpa_bt.app.tree.NODE_TYPES``; the core keeps none).
     ``check_bundle(bundle_dir)`` is called for an existing bundle directory and returns
     its problems as strings ("file: field: message"); they are reported at the task
     file's ``bundle`` value. ``named_poses``: the robot's named poses; when given, every
     ``move_named`` pose must be one of them. ``require_bundle=False`` accepts a bundle
     directory that does not exist yet (e.g. for ``mmpa show``).
     """
-    return _analyse(path, named_poses, check_bundle, require_bundle).problems
+    return _analyse(path, node_types, named_poses, check_bundle, require_bundle).problems
 
 
 def load_task(
@@ -723,12 +730,14 @@ def load_task(
     named_poses: set[str] | None = None,
     check_bundle: BundleCheck | None = None,
     require_bundle: bool = True,
+    *,
+    node_types: Mapping[str, NodeType],
 ) -> TaskSpec:
     """Load and validate the task file at ``path``; raises :class:`TaskFileError`.
 
     Arguments as for :func:`validate_task`.
     """
-    outcome = _analyse(path, named_poses, check_bundle, require_bundle)
+    outcome = _analyse(path, node_types, named_poses, check_bundle, require_bundle)
     if outcome.problems or outcome.spec is None:
         raise TaskFileError(outcome.problems or [Problem(str(path), None, None, "invalid")])
     return outcome.spec

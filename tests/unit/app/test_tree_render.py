@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from mmpa_bt.app.tree import NODE_TYPES, node_label, render_ascii, render_dot
 from mmpa_bt.task.taskfile import TaskSpec, load_task
-from mmpa_bt.app.tree import node_label, render_ascii, render_dot
 from tests.paths import REPO
 
 EXAMPLE = REPO / "tasks" / "open_valve.yaml"
@@ -16,7 +16,7 @@ EXAMPLE = REPO / "tasks" / "open_valve.yaml"
 
 @pytest.fixture()
 def spec() -> TaskSpec:
-    return load_task(EXAMPLE, require_bundle=False)
+    return load_task(EXAMPLE, require_bundle=False, node_types=NODE_TYPES)
 
 
 def test_ascii_draws_every_node_with_its_key_parameters(spec: TaskSpec) -> None:
@@ -119,6 +119,6 @@ def test_dot_parses_with_pydot(spec: TaskSpec) -> None:
 def test_dot_escapes_quotes_in_names(tmp_path: Path) -> None:
     path = tmp_path / "t.yaml"
     path.write_text('version: 1\ntask: t\nbundle: b\ntree:\n  fail: {name: \'say "hi" \\ bye\'}\n')
-    spec = load_task(path, require_bundle=False)
+    spec = load_task(path, require_bundle=False, node_types=NODE_TYPES)
     nodes, _ = _parse_dot(render_dot(spec))
     assert nodes == {"n0": 'fail\\nsay \\"hi\\" \\\\ bye'}

@@ -4,20 +4,21 @@ from __future__ import annotations
 
 import shutil
 import textwrap
+from functools import partial
 from pathlib import Path
 
 import pytest
 
-from mmpa_bt.task.nodes import AlphaParams, IPEParams, MoveNamedParams, NavigateParams, NodeKind
-from mmpa_bt.task.taskfile import (
-    NodeSpec,
-    Problem,
-    TaskFileError,
-    TaskSpec,
-    load_task,
-    validate_task,
-)
+from mmpa_bt.app.tree import NODE_TYPES
+from mmpa_bt.ipe import Alpha
+from mmpa_bt.task import taskfile
+from mmpa_bt.task.nodes import IPEParams, MoveNamedParams, NavigateParams, NodeKind, NodeType, RetryParams
+from mmpa_bt.task.taskfile import NodeSpec, Problem, TaskFileError, TaskSpec
 from tests.paths import REPO
+
+# the core takes the node types as an argument; these tests use the application's
+validate_task = partial(taskfile.validate_task, node_types=NODE_TYPES)
+load_task = partial(taskfile.load_task, node_types=NODE_TYPES)
 
 EXAMPLE = REPO / "tasks" / "open_valve.yaml"
 
@@ -83,7 +84,7 @@ def test_example_from_design_validates(tmp_path: Path) -> None:
     assert retry.kind is NodeKind.DECORATOR and retry.params.attempts == 5
     (ipe,) = retry.children
     assert isinstance(ipe.params, IPEParams)
-    assert ipe.params.alpha == AlphaParams(translation_m=0.002, rotation_deg=0.5)
+    assert ipe.params.alpha == Alpha(translation_m=0.002, rotation_deg=0.5)
     assert ipe.params.timeout_s == 60.0  # default
     assert (ipe.pos.line, ipe.pos.col) == (15, 19)
     assert plan.params.speed_scale == 0.5 and plan.params.timeout_s == 300.0
@@ -287,6 +288,18 @@ def test_unknown_node_type_suggests(tmp_path: Path) -> None:
 def test_unknown_node_type_without_close_match_lists_types(tmp_path: Path) -> None:
     problem = only(validate_task(tree(tmp_path, "xyzzy: {}\n")))
     assert at(problem) == (5, 3) and "known: sequence, selector, retry, navigate" in problem.message
+
+
+def test_node_types_are_the_callers(tmp_path: Path) -> None:
+    path = tree(tmp_path, "retry: {attempts: 2, child: {navigate: {}}}\n")
+    only_retry = {"retry": NodeType("retry", NodeKind.DECORATOR, RetryParams)}
+    problem = only(taskfile.validate_task(path, node_types=only_retry))
+    assert at(problem) == (5, 32)
+    assert problem.message == "unknown node type 'navigate' (known: retry)"
+    with pytest.raises(TaskFileError, match="unknown node type 'retry'"):
+        taskfile.load_task(path, node_types={})
+    with pytest.raises(TypeError, match="node_types"):
+        taskfile.validate_task(path)  # type: ignore[call-arg]
 
 
 def test_children_of_unknown_composite_are_still_checked(tmp_path: Path) -> None:
