@@ -6,8 +6,6 @@ Never adapts with a missing or failed estimate: FAILURE ``IPE_NOT_CONVERGED`` th
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import py_trees
 from py_trees.common import Status
@@ -17,12 +15,15 @@ from behaviors.context import RobotContext
 from mmpa_bt.geometry import xyzrpy_from_T
 from mmpa_bt.path import adapt_path
 from mmpa_bt.reasons import Reason
+from mmpa_bt.task.nodes import AdaptPathParams, NodeKind, NodeType
 
 
 class AdaptPath(py_trees.behaviour.Behaviour):
     """Write ``adapted_path`` from ``bundle.path`` and the converged ``dT_B`` (no waiting)."""
 
-    def __init__(self, name: str, ctx: RobotContext, params: Any = None):
+    NODE = NodeType("adapt_path", NodeKind.LEAF, AdaptPathParams)
+
+    def __init__(self, name: str, ctx: RobotContext, params: AdaptPathParams | None = None):
         super().__init__(name=name)
         self.ctx = ctx
         self.params = params

@@ -26,7 +26,6 @@ Keys (value types; frames per DESIGN.md §3):
 
 from __future__ import annotations
 
-import copy
 from typing import Any, Callable, Iterable
 
 import py_trees
@@ -105,10 +104,3 @@ def fail_with(reason: Reason | str, message: str, node: str | None = None) -> py
         bb.set("reason", code)
         bb.set("reason_message", message)
     return py_trees.common.Status.FAILURE
-
-
-def snapshot() -> dict[str, Any]:
-    """A deep copy of every declared key (missing keys as their initial value), for reports."""
-    bb = _admin_client()
-    return {name: copy.deepcopy(bb.get(name)) if bb.exists(name) else factory()
-            for name, factory in KEYS.items()}

@@ -20,8 +20,7 @@ if TYPE_CHECKING:  # heavy or not-needed-at-import modules
     from mmpa_bt.task.bundle import Bundle
     from mmpa_bt.kinematics import URKinematics
     from mmpa_bt.planning import JointLimits
-    from mmpa_bt.registration.pipeline import RegistrationConfig, RegistrationResult
-    from mmpa_bt.registration.prepare import PreparedReference
+    from mmpa_bt.registration import PreparedReference, RegistrationConfig, RegistrationResult
 
 #: ``register(source, target, init_T_target_source=None, config=None) -> RegistrationResult``
 RegisterFn = Callable[..., "RegistrationResult"]
@@ -64,7 +63,7 @@ class RobotContext:
         """Register ``source`` (current capture, camera k) against ``target`` (reference, camera 0)."""
         fn = self.register_fn
         if fn is None:
-            from mmpa_bt.registration.pipeline import register as fn
+            from mmpa_bt.registration import register as fn
         return fn(source=source, target=target, init_T_target_source=init_T_target_source, config=config)
 
     def registration_target(self) -> Any:

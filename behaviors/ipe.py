@@ -37,13 +37,22 @@ from typing import Any
 
 import numpy as np
 from py_trees.common import Status
-from scipy.spatial.transform import Rotation
 
 from behaviors.context import RobotContext
 from behaviors.robot_behaviour import RobotBehaviour
 from drivers.interfaces import DriverError, MotionStatus
-from mmpa_bt.geometry import make_T, rotation_angle_deg, translation_norm, xyzrpy_from_T
+from mmpa_bt.geometry import rotation_angle_deg, translation_norm, xyzrpy_from_T
+from mmpa_bt.ipe import (
+    camera_offset_from_registration,
+    camera_offset_within,
+    implausible_base_offset,
+    next_sampling_T_base_tcp,
+    search_view_dT_B,
+    search_yaw_views,
+    update_base_offset,
+)
 from mmpa_bt.reasons import Reason
+from mmpa_bt.task.nodes import IPEParams, NodeKind, NodeType
 
 #: fraction of the joint velocity / acceleration limits for the IPE sampling moves
 IPE_SPEED_SCALE = 0.5
@@ -63,10 +72,13 @@ class _Capture:
 class IPEIteration(RobotBehaviour):
     """One IPE iteration: move to the next sampling pose, capture, register, update dT_B."""
 
+    NODE = NodeType("ipe", NodeKind.LEAF, IPEParams)
     READS = ("ipe_iterations", "ipe_search", "dT_B")
     WRITES = ("ipe_iterations", "ipe_search", "dT_B", "ipe_converged")
 
-    def __init__(self, name: str, ctx: RobotContext, params: Any):
+    params: IPEParams
+
+    def __init__(self, name: str, ctx: RobotContext, params: IPEParams):
         super().__init__(name, ctx, params)
         self.k = 0
         self.q_goal: np.ndarray | None = None
@@ -79,7 +91,6 @@ class IPEIteration(RobotBehaviour):
 
     # ------------------------------------------------------------------ lifecycle
     def initialise(self) -> None:
-        from mmpa_bt.ipe import next_sampling_T_base_tcp
         from mmpa_bt.planning import plan_transfer
 
         self.begin(self.params.timeout_s)
@@ -91,13 +102,13 @@ class IPEIteration(RobotBehaviour):
         if self.bb.dT_B is None:
             if iterations:
                 raise RuntimeError("ipe: iterations are recorded but dT_B is unset (blackboard corrupted)")
-            views = self._search_views()
+            views = search_yaw_views(self.params.search_yaw_deg)
             if len(searched) >= len(views):
                 raise RuntimeError(f"ipe: {len(searched)} search views recorded but only {len(views)} exist "
                                    "(blackboard corrupted)")
             # paper: the base is assumed where it was taught at k = 1; then the search hypotheses
             self.search_yaw_deg = views[len(searched)]
-            self.dT_B_prior = make_T(Rotation.from_euler("z", self.search_yaw_deg, degrees=True).as_matrix())
+            self.dT_B_prior = search_view_dT_B(self.search_yaw_deg)
         else:
             self.search_yaw_deg = None
             self.dT_B_prior = np.asarray(self.bb.dT_B, dtype=float)
@@ -127,8 +138,7 @@ class IPEIteration(RobotBehaviour):
         self.emit("ipe", state="moving", k=self.k)
         if float(np.max(np.abs(self.q_goal - q_now))) <= AT_GOAL_RAD:
             return                                           # already there: capture at once
-        speed_scale = getattr(self.params, "speed_scale", IPE_SPEED_SCALE)
-        plan = plan_transfer(q_now, self.q_goal, ctx.limits, speed_scale)
+        plan = plan_transfer(q_now, self.q_goal, ctx.limits, IPE_SPEED_SCALE)
         if not plan.ok:
             self.pending = self.fail(Reason.IPE_UNREACHABLE,
                                      f"iteration {self.k}: no joint move to the sampling pose: {plan.message}")
@@ -190,7 +200,7 @@ class IPEIteration(RobotBehaviour):
         try:
             target = self.ctx.registration_target()
         except ValueError as exc:                    # a taught reference that cannot be prepared
-            from mmpa_bt.registration.pipeline import RegistrationResult
+            from mmpa_bt.registration import RegistrationResult
 
             return _Capture(valid, RegistrationResult(T_target_source=None, fitness=0.0, inlier_rmse=0.0,
                                                       converged=False, failure=f"taught reference unusable: {exc}",
@@ -198,14 +208,10 @@ class IPEIteration(RobotBehaviour):
         result = self.ctx.register(frame, target, config=self.ctx.registration_config, init_T_target_source=np.eye(4))
         return _Capture(valid, result, time.perf_counter() - t0)
 
-    def _search_views(self) -> list[float]:
-        """The turns (deg, about the arm base z axis) of the views tried until the scene is recognised."""
-        return [0.0] + [float(a) for a in getattr(self.params, "search_yaw_deg", [])]
-
     def _search_on(self, k: int, failure: str | None) -> Status:
         """The scene was not recognised from this view: record it; look from the next search view
         (retryable ``IPE_NOT_CONVERGED``), or fail with ``IPE_REGISTRATION_FAILED`` after the last."""
-        views = self._search_views()
+        views = search_yaw_views(self.params.search_yaw_deg)
         searched = list(self.bb.ipe_search) + [{"k": k, "yaw_deg": self.search_yaw_deg, "failure": failure}]
         self.bb.ipe_search = searched
         where = "the taught view" if self.search_yaw_deg == 0.0 else f"the view turned {self.search_yaw_deg:+g} deg"
@@ -219,21 +225,6 @@ class IPEIteration(RobotBehaviour):
                          f"iteration {k}: registration failed: {failure}"
                          + (f" (scene not recognised from any search view: {tried} deg)" if len(views) > 1 else ""))
 
-    def _implausible(self, dT_B: np.ndarray) -> str | None:
-        """Why the base offset ``dT_B`` cannot be a parked base (``params.max_base_offset``), or None."""
-        limits = getattr(self.params, "max_base_offset", None)
-        if limits is None:
-            return None
-        offset_m = translation_norm(dT_B)
-        tilt_deg = float(np.degrees(np.arccos(np.clip(dT_B[2, 2], -1.0, 1.0))))
-        if offset_m > limits.translation_m:
-            return (f"implausible estimate: the base would be {offset_m:.3f} m from where it was taught "
-                    f"(max_base_offset.translation_m {limits.translation_m:g})")
-        if tilt_deg > limits.tilt_deg:
-            return (f"implausible estimate: the base would be tilted by {tilt_deg:.1f} deg against the taught "
-                    f"base (max_base_offset.tilt_deg {limits.tilt_deg:g})")
-        return None
-
     def _abandon_worker(self) -> None:
         if self._future is not None:
             self._future.cancel()        # a running registration cannot be interrupted: it is left to finish
@@ -243,8 +234,6 @@ class IPEIteration(RobotBehaviour):
             self._executor = None
 
     def _finish(self, future: concurrent.futures.Future) -> Status:
-        from mmpa_bt.ipe import Alpha, camera_offset_from_registration, camera_offset_within, update_base_offset
-
         self._abandon_worker()
         try:
             capture: _Capture = future.result()
@@ -271,7 +260,7 @@ class IPEIteration(RobotBehaviour):
         dT_C = camera_offset_from_registration(np.asarray(result.T_target_source, dtype=float))
         T_base_camera_k = self.ctx.kinematics.fk(self.q_capture) @ self.ctx.T_tcp_camera
         dT_B = update_base_offset(T_base_camera_k, dT_C, self.T_base_camera_0)
-        if (implausible := self._implausible(dT_B)) is not None:
+        if (implausible := implausible_base_offset(dT_B, self.params.max_base_offset)) is not None:
             self.emit("ipe_iteration", k=k, converged=False, fitness=float(result.fitness),
                       register_s=register_s, failure=implausible)
             return self.fail(Reason.IPE_REGISTRATION_FAILED, f"iteration {k}: {implausible}")
@@ -279,8 +268,7 @@ class IPEIteration(RobotBehaviour):
         rotation_deg = rotation_angle_deg(dT_C)
         dT_C_xyzrpy = xyzrpy_from_T(dT_C).tolist()
         p = self.params.alpha
-        alpha = Alpha(translation_m=p.translation_m, rotation_deg=p.rotation_deg)
-        converged = bool(camera_offset_within(dT_C, alpha))
+        converged = bool(camera_offset_within(dT_C, p))
         record = {"k": k, "dT_C": dT_C_xyzrpy, "translation_m": translation_m, "rotation_deg": rotation_deg,
                   "fitness": float(result.fitness), "inlier_rmse": float(result.inlier_rmse),
                   "register_s": register_s, "dT_B": dT_B.tolist(), "converged": converged,

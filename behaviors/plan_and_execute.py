@@ -21,6 +21,7 @@ from behaviors.context import RobotContext
 from behaviors.robot_behaviour import RobotBehaviour
 from drivers.interfaces import DriverError, MotionStatus
 from mmpa_bt.reasons import Reason
+from mmpa_bt.task.nodes import NodeKind, NodeType, PlanAndExecuteParams
 
 #: joint distance (rad, max-abs) below which the arm is already at the path start
 AT_START_RAD = 1e-6
@@ -30,10 +31,13 @@ PROGRESS_STEP = 0.1
 class PlanAndExecute(RobotBehaviour):
     """Transfer to the adapted path's start, then execute the path (``speed_scale``, ``timeout_s``)."""
 
+    NODE = NodeType("plan_and_execute", NodeKind.LEAF, PlanAndExecuteParams)
     READS = ("adapted_path",)
     WRITES = ("path_motion_id",)
 
-    def __init__(self, name: str, ctx: RobotContext, params: Any):
+    params: PlanAndExecuteParams
+
+    def __init__(self, name: str, ctx: RobotContext, params: PlanAndExecuteParams):
         super().__init__(name, ctx, params)
         self.path_plan: Any = None
         self.phase: str | None = None     # "transfer" | "path"

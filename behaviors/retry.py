@@ -18,6 +18,7 @@ from py_trees.common import Status
 
 from behaviors import blackboard
 from mmpa_bt.reasons import is_retryable
+from mmpa_bt.task.nodes import NodeKind, NodeType, RetryParams
 
 
 class ReasonAwareRetry(py_trees.decorators.Decorator):
@@ -26,6 +27,8 @@ class ReasonAwareRetry(py_trees.decorators.Decorator):
     SUCCESS and RUNNING pass through; preemption stops the child (py_trees Decorator).
     ``runs`` counts the child's runs in the current activation.
     """
+
+    NODE = NodeType("retry", NodeKind.DECORATOR, RetryParams)
 
     def __init__(self, name: str, child: py_trees.behaviour.Behaviour, attempts: int,
                  on_event: Callable[[dict], None] | None = None):

@@ -4,7 +4,7 @@ Lifecycle (py_trees): ``initialise()`` starts the request (a failure found there
 and returned by the first ``update()``), ``update()`` polls without blocking and returns
 RUNNING while the request runs, ``terminate(INVALID)`` (preemption) cancels or stops
 what this behaviour started. Every wait has a deadline (``params.timeout_s`` from
-``initialise``) on ``ctx.clock``.
+``initialise``) on ``ctx.clock``. The arm motion is one :class:`behaviors.async_request.AsyncRequest`.
 
 Driver errors map to reasons: a ``DriverError`` whose code is a :class:`Reason` keeps it
 (``TIMEOUT``, ``DRIVER_LOST``, ...); any other code maps to the device's default reason
@@ -22,9 +22,11 @@ import py_trees
 from py_trees.common import Status
 
 from behaviors import blackboard
+from behaviors.async_request import AsyncRequest, RequestOutcome
 from behaviors.context import RobotContext
-from drivers.interfaces import DriverError, MotionState, MotionStatus
+from drivers.interfaces import DriverError, MotionStatus
 from mmpa_bt.reasons import Reason
+from mmpa_bt.task.nodes import NodeParams
 
 log = logging.getLogger("mmpa.behaviors")
 
@@ -59,7 +61,7 @@ class RobotBehaviour(py_trees.behaviour.Behaviour):
     READS: tuple[str, ...] = ()
     WRITES: tuple[str, ...] = ()
 
-    def __init__(self, name: str, ctx: RobotContext, params: Any):
+    def __init__(self, name: str, ctx: RobotContext, params: NodeParams):
         super().__init__(name=name)
         self.ctx = ctx
         self.params = params
@@ -67,14 +69,25 @@ class RobotBehaviour(py_trees.behaviour.Behaviour):
             name, read=self.READS, write=set(self.WRITES) | {"motions", "reason", "reason_message", "last_failure"})
         self.pending: Status | None = None
         self.deadline: float | None = None
-        self.motion_id: str | None = None       # the arm motion this behaviour started, while it runs
+        self.motion = self._arm_request()       # the arm motion this behaviour started
         self.motion_purpose: str | None = None
+
+    def _arm_request(self) -> AsyncRequest:
+        """A request for one arm motion: polled with ``motion_status``, cancelled with ``stop()``."""
+        return AsyncRequest(status=lambda motion_id: self.ctx.arm.motion_status(motion_id),
+                            cancel=lambda _motion_id: self.ctx.arm.stop(),
+                            alive=lambda: self.ctx.arm.is_alive(), clock=lambda: self.ctx.clock())
+
+    @property
+    def motion_id(self) -> str | None:
+        """The id of the arm motion this behaviour started, while it is believed to run."""
+        return self.motion.request_id
 
     # ------------------------------------------------------------------ lifecycle helpers
     def begin(self, timeout_s: float | None) -> None:
         """Reset per-run state and start the deadline clock."""
         self.pending = None
-        self.motion_id = None
+        self.motion = self._arm_request()
         self.motion_purpose = None
         self.feedback_message = ""
         self.deadline = None if timeout_s is None else self.ctx.clock() + float(timeout_s)
@@ -96,8 +109,7 @@ class RobotBehaviour(py_trees.behaviour.Behaviour):
         return self.fail(reason_for_code(err.code, device), f"{device} {doing}: {_describe_error(err.code, err.message)}")
 
     def fail_timeout(self, doing: str) -> Status:
-        timeout_s = getattr(self.params, "timeout_s", None)
-        return self.fail(Reason.TIMEOUT, f"{doing} did not finish within {timeout_s} s")
+        return self.fail(Reason.TIMEOUT, f"{doing} did not finish within {self.params.timeout_s} s")
 
     # ------------------------------------------------------------------ arm helpers
     def check_arm_alive(self) -> Status | None:
@@ -115,8 +127,7 @@ class RobotBehaviour(py_trees.behaviour.Behaviour):
         Raises DriverError when the arm refuses."""
         q = np.asarray(q, dtype=float).reshape(-1, 6)
         t = np.asarray(t, dtype=float).reshape(-1)
-        motion_id = self.ctx.arm.move_joints(q, t)
-        self.motion_id = motion_id
+        motion_id = self.motion.start(lambda: self.ctx.arm.move_joints(q, t), deadline=self.deadline)
         self.motion_purpose = purpose
         entry = {"id": motion_id, "purpose": purpose, "q_final": q[-1].tolist(), "node": self.name, **record}
         self.bb.motions = list(self.bb.motions) + [entry]
@@ -129,40 +140,37 @@ class RobotBehaviour(py_trees.behaviour.Behaviour):
         Returns the MotionStatus while it runs (within the deadline), SUCCESS when it
         succeeded, FAILURE (recorded) when the arm is lost, fails, is stopped by someone
         else, errs, or the deadline passes (the arm is then stopped)."""
-        assert self.motion_id is not None, "poll_motion without a running motion"
+        assert self.motion.active, "poll_motion without a running motion"
         purpose = self.motion_purpose
-        if not self.ctx.arm.is_alive():
-            self.motion_id = None
-            return self.fail(Reason.DRIVER_LOST, f"arm driver lost during the {purpose} motion")
-        try:
-            status = self.ctx.arm.motion_status(self.motion_id)
-        except DriverError as err:
-            self.stop_motion()
-            return self.fail_driver(err, "arm", f"status of the {purpose} motion")
-        if status.state == MotionState.RUNNING:
-            if self.expired():
-                self.stop_motion()
-                return self.fail_timeout(f"the {purpose} motion")
+        polled = self.motion.poll()
+        outcome, status = polled.outcome, polled.status
+        if outcome is RequestOutcome.RUNNING:
             return status
-        motion_id, self.motion_id = self.motion_id, None
-        self.emit("motion", purpose=purpose, id=motion_id, state=status.state.value)
-        if status.state == MotionState.SUCCEEDED:
+        if outcome is RequestOutcome.LOST:
+            return self.fail(Reason.DRIVER_LOST, f"arm driver lost during the {purpose} motion")
+        if outcome is RequestOutcome.ERROR:
+            self.stop_motion()
+            return self.fail_driver(polled.error, "arm", f"status of the {purpose} motion")
+        if outcome is RequestOutcome.TIMED_OUT:
+            self.stop_motion()
+            return self.fail_timeout(f"the {purpose} motion")
+        self.emit("motion", purpose=purpose, id=polled.request_id, state=status.state.value)
+        if outcome is RequestOutcome.SUCCEEDED:
             return Status.SUCCESS
-        if status.state == MotionState.FAILED:
+        if outcome is RequestOutcome.FAILED:
             return self.fail(reason_for_code(status.error_code, "arm"),
                              f"{purpose} motion failed: {_describe_error(status.error_code, status.error_message)}")
         return self.fail(Reason.EXECUTION_FAULT, f"{purpose} motion was stopped outside this behaviour")
 
     def stop_motion(self) -> None:
         """Stop the arm if a motion this behaviour started is (believed) running."""
-        if self.motion_id is None:
-            return
-        motion_id, self.motion_id = self.motion_id, None
         try:
-            self.ctx.arm.stop()
-            self.emit("motion", purpose=self.motion_purpose, id=motion_id, state="stop_requested")
+            motion_id = self.motion.cancel()
         except DriverError as err:  # nothing more can be done from here; the driver stops on lost liveliness
             log.warning("%s: stopping the arm failed: %s", self.name, err)
+            return
+        if motion_id is not None:
+            self.emit("motion", purpose=self.motion_purpose, id=motion_id, state="stop_requested")
 
     def terminate(self, new_status: Status) -> None:
         if new_status == Status.INVALID:

@@ -5,8 +5,6 @@ Failures here never overwrite the run's first ``reason`` (see behaviors.blackboa
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import py_trees
 from py_trees.common import Status
@@ -16,6 +14,7 @@ from behaviors.context import RobotContext
 from behaviors.robot_behaviour import RobotBehaviour
 from drivers.interfaces import DriverError, MotionStatus
 from mmpa_bt.reasons import Reason
+from mmpa_bt.task.nodes import FailParams, MoveNamedParams, NodeKind, NodeType, StopArmParams
 
 #: joint distance (rad, max-abs) below which the arm is already at the named pose
 AT_POSE_RAD = 1e-6
@@ -23,6 +22,9 @@ AT_POSE_RAD = 1e-6
 
 class StopArm(RobotBehaviour):
     """Stop any arm motion; SUCCESS once the arm reports ``moving == False`` (``timeout_s``)."""
+
+    NODE = NodeType("stop_arm", NodeKind.LEAF, StopArmParams)
+    params: StopArmParams
 
     def initialise(self) -> None:
         self.begin(self.params.timeout_s)
@@ -62,7 +64,10 @@ class MoveNamed(RobotBehaviour):
     without a motion when the arm is already at the pose.
     """
 
-    def __init__(self, name: str, ctx: RobotContext, params: Any):
+    NODE = NodeType("move_named", NodeKind.LEAF, MoveNamedParams)
+    params: MoveNamedParams
+
+    def __init__(self, name: str, ctx: RobotContext, params: MoveNamedParams):
         super().__init__(name, ctx, params)
         if params.pose not in ctx.named_poses:
             raise ValueError(f"move_named {name!r}: unknown named pose {params.pose!r}; "
@@ -111,7 +116,9 @@ class Fail(py_trees.behaviour.Behaviour):
     records ``EXECUTION_FAULT`` "fail node reached without a recorded reason".
     """
 
-    def __init__(self, name: str, ctx: RobotContext | None = None, params: Any = None):
+    NODE = NodeType("fail", NodeKind.LEAF, FailParams)
+
+    def __init__(self, name: str, ctx: RobotContext | None = None, params: FailParams | None = None):
         super().__init__(name=name)
         self.ctx = ctx
         self.bb = blackboard.make_client(name, read=("reason",), write=("reason_message", "last_failure"))

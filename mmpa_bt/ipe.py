@@ -1,5 +1,6 @@
 """IPE math (paper eq. 11-20): camera offset from registration, base-offset update,
-next sampling pose and the convergence test against alpha.
+next sampling pose, the search views, the plausibility bound and the convergence test
+against alpha.
 
 Frames (DESIGN.md §3): index 0 is the teaching stage, k the k-th IPE iteration.
 ``T_base_camera_0`` is the taught sampling camera pose in the taught arm-base frame B_0;
@@ -9,28 +10,33 @@ Frames (DESIGN.md §3): index 0 is the teaching stage, k the k-th IPE iteration.
 - Base offset ``dT_B``: ``p_base_k = dT_B @ p_base_0`` (the paper's Delta R_B, Delta t_B, eq. 14).
 - Camera offset ``dT_C``: ``p_cam_k = dT_C @ p_cam_0`` (the paper's Delta R_C, Delta t_C, eq. 13).
 
-No I/O here: the behaviour that runs IPE moves the arm, captures, registers and calls
-these functions.
+No I/O here: the behaviour that runs IPE (``behaviors.ipe``) moves the arm, captures,
+registers and calls these functions.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any
+from collections.abc import Sequence
+from typing import Protocol
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+from scipy.spatial.transform import Rotation
 
-from mmpa_bt.geometry import inv_T, rotation_angle_deg, translation_norm, xyzrpy_from_T
+from mmpa_bt.geometry import inv_T, make_T, rotation_angle_deg, translation_norm
 
 __all__ = [
     "Alpha",
+    "BaseOffsetBound",
     "camera_offset_from_registration",
     "update_base_offset",
     "update_base_offset_components",
     "next_sampling_T_base_camera",
     "next_sampling_T_base_tcp",
     "camera_offset_within",
-    "offset_summary",
+    "search_yaw_views",
+    "search_view_dT_B",
+    "implausible_base_offset",
 ]
 
 #: Tolerance for accepting a 4x4 as rigid (registration results are float64 but may have
@@ -38,19 +44,30 @@ __all__ = [
 _RIGID_TOL = 1e-5
 
 
-@dataclass(frozen=True)
-class Alpha:
-    """IPE convergence threshold on the camera offset: ``translation_m`` (m), ``rotation_deg`` (deg)."""
+class Alpha(BaseModel):
+    """IPE convergence threshold alpha on the camera offset dT_C: ``translation_m`` (m) and
+    ``rotation_deg`` (deg), both > 0 and finite.
 
-    translation_m: float = 0.002
-    rotation_deg: float = 0.5
+    Also the ``alpha`` parameter of the task tree's ``ipe`` node (``mmpa_bt.task.nodes.IPEParams``):
+    strict (a quoted ``"0.002"`` or ``true`` is not a number), unknown keys forbidden, frozen.
+    A bad value raises ``pydantic.ValidationError`` (a ``ValueError``) that names the field.
+    """
 
-    def __post_init__(self) -> None:
-        for name in ("translation_m", "rotation_deg"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
-                raise ValueError(f"Alpha.{name} must be a finite number > 0, got {v!r}")
-            object.__setattr__(self, name, float(v))
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
+
+    translation_m: float = Field(default=0.002, gt=0)
+    rotation_deg: float = Field(default=0.5, gt=0)
+
+
+class BaseOffsetBound(Protocol):
+    """The largest base offset an estimate may imply (``mmpa_bt.task.nodes.BaseOffsetLimits``):
+    ``translation_m`` (m) and ``tilt_deg`` (deg, between the taught and the current base z axes)."""
+
+    @property
+    def translation_m(self) -> float: ...
+
+    @property
+    def tilt_deg(self) -> float: ...
 
 
 def _check_T(T: np.ndarray, name: str) -> np.ndarray:
@@ -136,12 +153,35 @@ def camera_offset_within(dT_C: np.ndarray, alpha: Alpha) -> bool:
     return translation_norm(dT_C) <= alpha.translation_m and rotation_angle_deg(dT_C) <= alpha.rotation_deg
 
 
-def offset_summary(dT: np.ndarray) -> dict[str, Any]:
-    """JSON-ready summary of an offset transform: ``xyzrpy`` ([x, y, z] m, [roll, pitch, yaw]
-    deg, extrinsic xyz), ``translation_m`` (norm) and ``rotation_deg`` (angle)."""
-    dT = _check_T(dT, "dT")
-    return {
-        "xyzrpy": [float(v) for v in xyzrpy_from_T(dT)],
-        "translation_m": translation_norm(dT),
-        "rotation_deg": rotation_angle_deg(dT),
-    }
+def search_yaw_views(search_yaw_deg: Sequence[float]) -> list[float]:
+    """The turns (deg, about the arm-base z axis) of the views IPE tries until it recognises
+    the scene: the taught view ``0.0`` first, then each of ``search_yaw_deg`` in order."""
+    return [0.0] + [float(a) for a in search_yaw_deg]
+
+
+def search_view_dT_B(yaw_deg: float) -> np.ndarray:
+    """The base offset a search view assumes: the taught base turned by ``yaw_deg`` (deg) about
+    its z axis. A hypothesis of how far the base turned, not an estimate; at ``0.0`` it is the
+    paper's assumption at k = 1 that the base parked where it was taught."""
+    return make_T(Rotation.from_euler("z", yaw_deg, degrees=True).as_matrix())
+
+
+def implausible_base_offset(dT_B: np.ndarray, limits: BaseOffsetBound) -> str | None:
+    """Why the base offset ``dT_B`` cannot be that of a parked ground vehicle, or None when it can.
+
+    Implausible: the base ``translation_norm(dT_B)`` m from where it was taught beyond
+    ``limits.translation_m``, or its z axis tilted against the taught one (angle from
+    ``dT_B[2, 2]``) beyond ``limits.tilt_deg``. The message names the ``ipe`` node's
+    ``max_base_offset`` parameter."""
+    dT_B = np.asarray(dT_B, dtype=float)
+    if dT_B.shape != (4, 4):
+        raise ValueError(f"dT_B must be 4x4, got shape {dT_B.shape}")
+    offset_m = translation_norm(dT_B)
+    tilt_deg = float(np.degrees(np.arccos(np.clip(dT_B[2, 2], -1.0, 1.0))))
+    if offset_m > limits.translation_m:
+        return (f"implausible estimate: the base would be {offset_m:.3f} m from where it was taught "
+                f"(max_base_offset.translation_m {limits.translation_m:g})")
+    if tilt_deg > limits.tilt_deg:
+        return (f"implausible estimate: the base would be tilted by {tilt_deg:.1f} deg against the taught "
+                f"base (max_base_offset.tilt_deg {limits.tilt_deg:g})")
+    return None

@@ -19,8 +19,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import numpy as np
+
+from mmpa_bt.geometry import as_rigid
 
 __all__ = [
     "DHParams",
@@ -29,6 +32,9 @@ __all__ = [
     "UR5E_DH",
     "UR10E_DH",
     "UR5E",
+    "ArmModel",
+    "ARM_MODELS",
+    "UR_JOINT_VELOCITY_RAD_S",
     "default_ur_joint_limits",
     "kinematics_for",
 ]
@@ -141,16 +147,7 @@ class URKinematics:
 
     @staticmethod
     def _check_T(T: np.ndarray) -> np.ndarray:
-        arr = np.asarray(T, dtype=float)
-        if arr.shape != (4, 4):
-            raise ValueError(f"T_base_tcp must be 4x4, got shape {arr.shape}")
-        if not np.all(np.isfinite(arr)):
-            raise ValueError("T_base_tcp must be finite (contains NaN or inf)")
-        R = arr[:3, :3]
-        if (not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or abs(np.linalg.det(R) - 1.0) > 1e-6
-                or not np.allclose(arr[3], [0, 0, 0, 1], atol=1e-9)):
-            raise ValueError("T_base_tcp is not a rigid transform (rotation not orthonormal or bottom row not 0 0 0 1)")
-        return arr
+        return as_rigid(T, "T_base_tcp", tol=1e-6, row_tol=1e-9)
 
     # ------------------------------------------------------------------ forward
     def fk_all(self, q: np.ndarray | Sequence[float]) -> np.ndarray:
@@ -294,7 +291,21 @@ class URKinematics:
 
 UR5E = URKinematics(UR5E_DH)
 
+#: The arm models with kinematics here (the robot config's ``arm_model``).
+ArmModel = Literal["ur3e", "ur5e", "ur10e"]
+ARM_MODELS: tuple[str, ...] = get_args(ArmModel)
+
 _MODELS = {"ur3e": UR3E_DH, "ur5e": UR5E_DH, "ur10e": UR10E_DH}
+
+#: Full-speed joint velocity (rad/s, joints 1-6) of each model (UR e-series datasheets and
+#: ur_description joint_limits.yaml): UR3e 180 deg/s on base, shoulder and elbow and 360 deg/s
+#: on the wrists; UR5e 180 deg/s on every joint; UR10e 120 deg/s on base and shoulder, 180 deg/s
+#: on elbow and wrists.
+UR_JOINT_VELOCITY_RAD_S: dict[str, tuple[float, ...]] = {
+    "ur3e": (np.pi, np.pi, np.pi, 2.0 * np.pi, 2.0 * np.pi, 2.0 * np.pi),
+    "ur5e": (np.pi,) * 6,
+    "ur10e": (2.0 * np.pi / 3.0, 2.0 * np.pi / 3.0, np.pi, np.pi, np.pi, np.pi),
+}
 
 
 def kinematics_for(model: str) -> URKinematics:

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mmpa_bt.geometry import xyzrpy_from_T
-from mmpa_bt.kinematics import URKinematics, default_ur_joint_limits
+from mmpa_bt.kinematics import UR_JOINT_VELOCITY_RAD_S, URKinematics, default_ur_joint_limits
 from mmpa_bt.path import TaughtPath
 from mmpa_bt.reasons import Reason
 
@@ -82,12 +82,24 @@ class JointLimits:
                 raise ValueError(f"JointLimits.{name} must be 6 finite numbers > 0, got {v}")
 
     @classmethod
+    def for_model(cls, arm_model: str) -> JointLimits:
+        """The full-speed limits of an arm model (``"ur3e"``, ``"ur5e"``, ``"ur10e"``; case-insensitive):
+        positions +-2 pi (elbow +-pi, as ur_description); velocity per joint from the model's
+        datasheet (``mmpa_bt.kinematics.UR_JOINT_VELOCITY_RAD_S``; UR5e pi rad/s on every joint);
+        acceleration 4 rad/s^2 on every joint (UR does not publish joint acceleration limits;
+        4 rad/s^2 is a conservative value below the controller's default moveJ acceleration
+        range, chosen for this project). ValueError for an unknown model."""
+        key = str(arm_model).strip().lower()
+        if key not in UR_JOINT_VELOCITY_RAD_S:
+            raise ValueError(f"unknown arm model {arm_model!r}; "
+                             f"known models: {sorted(UR_JOINT_VELOCITY_RAD_S)}")
+        return cls(position=default_ur_joint_limits(), velocity=np.array(UR_JOINT_VELOCITY_RAD_S[key]),
+                   acceleration=np.full(6, 4.0))
+
+    @classmethod
     def ur5e(cls) -> JointLimits:
-        """UR5e: positions +-2 pi (elbow +-pi, as ur_description); velocity pi rad/s on every
-        joint (180 deg/s, UR5e datasheet); acceleration 4 rad/s^2 on every joint (UR does not
-        publish joint acceleration limits; 4 rad/s^2 is a conservative value below the
-        controller's default moveJ acceleration range, chosen for this project)."""
-        return cls(position=default_ur_joint_limits(), velocity=np.full(6, np.pi), acceleration=np.full(6, 4.0))
+        """``for_model("ur5e")``: velocity pi rad/s (180 deg/s) on every joint."""
+        return cls.for_model("ur5e")
 
     def contains(self, q: np.ndarray, tol: float = 1e-9) -> bool:
         """True when joints ``q`` (6,) lie within ``position`` (+- tol rad)."""

@@ -7,6 +7,7 @@ degrees; joints in radians.
 from __future__ import annotations
 
 import os
+from importlib.resources import files
 from pathlib import Path
 from typing import Any, Literal
 
@@ -14,12 +15,14 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-CONFIGS = REPO_ROOT / "configs"
+from mmpa_bt.errors import ConfigurationError
+from mmpa_bt.kinematics import ArmModel
+
+CONFIGS = Path(str(files("configs"))).resolve()
 DEFAULT_ROBOT = CONFIGS / "robots" / "sim.yaml"
 
 
-class RobotConfigError(Exception):
+class RobotConfigError(ConfigurationError):
     """A robot config is missing or invalid; the message names file and field."""
 
 
@@ -38,7 +41,7 @@ class BusSection(_Strict):
 class RobotConfig(_Strict):
     robot_id: str = Field(pattern=r"^[A-Za-z0-9_\-]+$")
     kind: Literal["sim", "real"]
-    arm_model: str
+    arm_model: ArmModel   # the nominal kinematic model (mmpa_bt.kinematics)
     T_tcp_camera_xyzrpy: list[float]
     T_mobile_base_xyzrpy: list[float] = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
     named_poses: dict[str, list[float]] = {}

@@ -2,6 +2,9 @@
 
 Exit status: 0 success / valid, 1 task failure / invalid task (validate), 2 usage or
 configuration errors (``run`` on a bad task file or bundle: before any driver is contacted).
+Errors are caught by their kind (mmpa_bt.errors): ``ConfigurationError``,
+``TaskDefinitionError`` and ``TaughtDataError`` exit 2 with their message; a ``DriverFault``
+while starting a real driver exits 1.
 """
 
 from __future__ import annotations
@@ -14,6 +17,8 @@ from pathlib import Path
 from typing import Optional
 
 import typer
+
+from mmpa_bt.errors import ConfigurationError, DriverFault, TaskDefinitionError, TaughtDataError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="mmpa-bt: teach a mobile-manipulator task once, repeat it with IPE, as a behaviour tree.")
@@ -48,11 +53,11 @@ def _parse_parking_error(text: str | None) -> tuple[float, float, float] | None:
 
 
 def _robot(robot: Optional[Path]):
-    from mmpa_bt.robot_config import RobotConfigError, load_robot_config
+    from mmpa_bt.robot_config import load_robot_config
 
     try:
         return load_robot_config(robot)
-    except RobotConfigError as exc:
+    except ConfigurationError as exc:
         _err(str(exc))
         raise typer.Exit(2) from None
 
@@ -69,13 +74,14 @@ QUIET_OPT = typer.Option(False, "--quiet", "-q", help="print only the outcome")
 def validate(tasks: list[Path] = typer.Argument(..., help="task YAML files"),
              robot: Optional[Path] = ROBOT_OPT) -> None:
     """Check task files and their bundles; exit 0 when all are valid, 1 otherwise."""
+    from mmpa_bt.app.tree import NODE_TYPES
     from mmpa_bt.task.bundle import verify_bundle
     from mmpa_bt.task.taskfile import validate_task
 
     named = set(_robot(robot).named_poses)
     bad = 0
     for task in tasks:
-        problems = validate_task(task, check_bundle=verify_bundle, named_poses=named)
+        problems = validate_task(task, check_bundle=verify_bundle, named_poses=named, node_types=NODE_TYPES)
         for p in problems:
             print(p)
         if problems:
@@ -88,12 +94,12 @@ def validate(tasks: list[Path] = typer.Argument(..., help="task YAML files"),
 @app.command()
 def show(task: Path, fmt: ShowFormat = typer.Option(ShowFormat.ascii, "--format", help="ascii or dot")) -> None:
     """Draw a task's tree (ascii, or graphviz dot)."""
-    from mmpa_bt.task.taskfile import TaskFileError, load_task
-    from mmpa_bt.app.tree import render_ascii, render_dot
+    from mmpa_bt.task.taskfile import load_task
+    from mmpa_bt.app.tree import NODE_TYPES, render_ascii, render_dot
 
     try:
-        spec = load_task(task, require_bundle=False)
-    except TaskFileError as exc:
+        spec = load_task(task, require_bundle=False, node_types=NODE_TYPES)
+    except TaskDefinitionError as exc:
         _err(str(exc))
         raise typer.Exit(1) from None
     print(render_ascii(spec) if fmt == ShowFormat.ascii else render_dot(spec))
@@ -104,21 +110,20 @@ def _install_sigint_as_keyboard_interrupt() -> None:
 
 
 def _run(task: Path, cfg, out: Optional[Path], seed, parking_error, realtime, quiet) -> int:
-    from mmpa_bt.task.bundle import BundleError
     from mmpa_bt.app.connection import SimOptions
     from mmpa_bt.app.progress import ProgressPrinter
-    from mmpa_bt.app.runner import InvalidTask, run_task
+    from mmpa_bt.app.runner import run_task
 
     printer = ProgressPrinter(_console(), quiet=quiet)
     sim = SimOptions(seed=seed, parking_error_xy_yaw=parking_error, realtime=realtime)
     _install_sigint_as_keyboard_interrupt()
     try:
         outcome = run_task(task, cfg, out_dir=out, sim_options=sim, printer=printer)
-    except InvalidTask as exc:
-        for line in exc.problems:
-            _err(line)
+    except TaskDefinitionError as exc:   # the task file (InvalidTask): one problem a line
+        for line in getattr(exc, "problems", None) or [exc]:
+            _err(str(line))
         return 2
-    except BundleError as exc:
+    except (TaughtDataError, ConfigurationError) as exc:   # the bundle, a config
         _err(str(exc))
         return 2
     r = outcome.report
@@ -152,10 +157,8 @@ def run(task: Path, robot: Optional[Path] = ROBOT_OPT,
 def _teach(name: str, cfg, out_dir: Path, scripted: str, seed, quiet) -> "object":
     from mmpa_bt.app.connection import SimOptions, connect_robot
     from mmpa_bt.app.progress import ProgressPrinter
-    from mmpa_bt.app.teach import TeachError, teach_scripted
-
-    from mmpa_bt.app.connection import ConnectionError_
-    from mmpa_bt.app.teach import TeachAborted, teach_guided
+    from mmpa_bt.app.connection import RobotConnectionError
+    from mmpa_bt.app.teach import TeachAborted, TeachError, teach_guided, teach_scripted
 
     printer = ProgressPrinter(_console(), quiet=quiet)
     try:
@@ -170,7 +173,7 @@ def _teach(name: str, cfg, out_dir: Path, scripted: str, seed, quiet) -> "object
     except TeachError as exc:
         _err(f"teach failed, nothing written: {exc}")
         raise typer.Exit(1) from None
-    except ConnectionError_ as exc:
+    except RobotConnectionError as exc:
         _err(str(exc))
         raise typer.Exit(2) from None
 
@@ -215,6 +218,8 @@ def sim(world: Optional[Path] = typer.Option(None, "--world", help="world config
     """Serve the simulated drivers (arm, camera, base, truth) until Ctrl-C."""
     import threading
 
+    from pydantic import ValidationError
+
     from drivers.bus.session import BusConfig, open_session
     from drivers.bus.serve import serve_drivers
     from drivers.sim.arm import SimArm
@@ -226,7 +231,7 @@ def sim(world: Optional[Path] = typer.Option(None, "--world", help="world config
     try:
         wcfg = load_world_config(world, **({"seed": seed} if seed is not None else {}))
         bus_cfg = BusConfig(mode="peer", listen=[listen], connect=[])
-    except ValueError as exc:
+    except (ConfigurationError, ValidationError) as exc:   # a bad world file or endpoint names it
         _err(str(exc))
         raise typer.Exit(2) from None
     w = SimWorld(wcfg)
@@ -263,16 +268,16 @@ def driver(kind: DriverKind, robot: Path = typer.Option(..., "--robot", help="ro
     _install_sigint_as_keyboard_interrupt()
     try:
         bus_cfg = BusConfig.from_file(cfg.resolve(cfg.bus.config))
-    except ValueError as exc:
+    except ConfigurationError as exc:
         _err(f"{cfg.source}: bus.config: {exc}")
         raise typer.Exit(2) from None
     with open_session(bus_cfg) as session:
         try:
             impl = _make_driver(kind, cfg, session)
-        except ValueError as exc:  # configuration errors name file and field
+        except ConfigurationError as exc:  # configuration errors name file and field
             _err(str(exc))
             raise typer.Exit(2) from None
-        except RuntimeError as exc:  # the device or controller cannot be reached
+        except DriverFault as exc:  # the device or controller cannot be reached
             _err(f"{kind.value} driver of robot {cfg.robot_id!r} could not start: {exc}")
             raise typer.Exit(1) from None
         try:
@@ -295,13 +300,14 @@ def _make_driver(kind: "DriverKind", cfg, session):
         return URArm.from_robot_config(cfg)
     if kind == DriverKind.camera:
         from drivers.interfaces import DriverError
+        from drivers.realsense.config import RealSenseConfigError
         from drivers.realsense.driver import RealSenseCamera
 
         camera = RealSenseCamera.from_robot_config(cfg)
         try:
             camera.start()          # no device / wrong device: a clear error now, not at the first capture
         except DriverError as exc:
-            raise ValueError(f"{cfg.source}: realsense: {exc.message}") from None
+            raise RealSenseConfigError(f"{cfg.source}: realsense: {exc.message}") from None
         return camera
     from drivers.nav2.driver import Nav2Base
 

@@ -2,8 +2,8 @@
 
 The runner builds the validated task tree against a robot connection, ticks it until it
 ends (or a deadline passes, or Ctrl-C), stops the arm whenever it halts the tree early,
-and writes ``report.json``. Expected outcomes are statuses in the report; exceptions are
-kept for configuration errors and bugs.
+and writes ``report.json`` (the model :class:`mmpa_bt.app.report.RunReport`). Expected
+outcomes are statuses in the report; exceptions are kept for configuration errors and bugs.
 """
 
 from __future__ import annotations
@@ -14,18 +14,22 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import py_trees
 
 from mmpa_bt.app.progress import ProgressPrinter
+from mmpa_bt.errors import TaskDefinitionError
 from mmpa_bt.reasons import Reason
+
+if TYPE_CHECKING:
+    from mmpa_bt.planning import JointLimits
 
 REPORT_NAME = "report.json"
 
 
-class InvalidTask(Exception):
+class InvalidTask(TaskDefinitionError):
     """The task file or its bundle has problems (one preformatted line each)."""
 
     def __init__(self, problems: list[str]):
@@ -162,10 +166,13 @@ def ipe_section() -> dict[str, Any]:
 
 def check_task(task_path: Path, named_poses: set[str] | None) -> list[str]:
     """Every problem of a task file and its bundle, one line each (no driver contacted)."""
+    from mmpa_bt.app.tree import NODE_TYPES
     from mmpa_bt.task.bundle import verify_bundle
     from mmpa_bt.task.taskfile import validate_task
 
-    return [str(p) for p in validate_task(task_path, check_bundle=verify_bundle, named_poses=named_poses)]
+    problems = validate_task(task_path, check_bundle=verify_bundle, named_poses=named_poses,
+                             node_types=NODE_TYPES)
+    return [str(p) for p in problems]
 
 
 def truth_section(conn, bundle, path_motion_id: str | None, dT_B_est: np.ndarray | None) -> dict[str, Any]:
@@ -220,9 +227,10 @@ def run_task(task_path: Path, cfg, *, out_dir: Path | None, sim_options=None,
     from behaviors.context import RobotContext
     from mmpa_bt.task.bundle import BundleError, load_bundle
     from mmpa_bt.app.connection import connect_robot
+    from mmpa_bt.app.report import RunReport
     from mmpa_bt.kinematics import kinematics_for
     from mmpa_bt.task.taskfile import load_task
-    from mmpa_bt.app.tree import build_tree
+    from mmpa_bt.app.tree import NODE_TYPES, build_tree
 
     printer = printer or ProgressPrinter()
     options = options or RunOptions()
@@ -230,13 +238,12 @@ def run_task(task_path: Path, cfg, *, out_dir: Path | None, sim_options=None,
     problems = check_task(task_path, set(cfg.named_poses))
     if problems:
         raise InvalidTask(problems)
-    spec = load_task(task_path, named_poses=set(cfg.named_poses))
+    spec = load_task(task_path, named_poses=set(cfg.named_poses), node_types=NODE_TYPES)
     bundle = load_bundle(spec.bundle)
     if bundle.arm_model != cfg.arm_model:
         raise BundleError(f"{spec.bundle}/bundle.yaml: arm_model {bundle.arm_model!r} differs from the robot's "
                           f"{cfg.arm_model!r}")
     t0 = time.monotonic()
-    report: dict[str, Any] = {"task": spec.task, "task_file": str(task_path), "robot": cfg.robot_id}
     init_blackboard()
     with connect_robot(cfg, sim_options) as conn:
         arm = conn.clients.arm
@@ -261,16 +268,18 @@ def run_task(task_path: Path, cfg, *, out_dir: Path | None, sim_options=None,
 
         status, reason, message = tick_until_done(root, printer=printer, stop_arm=stop_arm,
                                                   options=options, publish=conn.publish_status)
-        report.update({"status": status, "reason": reason, "reason_message": message,
-                       "seconds": time.monotonic() - t0, "ipe": ipe_section(),
-                       "motions": list(_bb_get("motions", []) or [])})
+        seconds, ipe, motions = time.monotonic() - t0, ipe_section(), list(_bb_get("motions", []) or [])
+        truth: dict[str, Any] | None = None
         if conn.is_sim:
             try:
-                report["truth"] = truth_section(conn, bundle, _bb_get("path_motion_id"), _bb_get("dT_B"))
+                truth = truth_section(conn, bundle, _bb_get("path_motion_id"), _bb_get("dT_B"))
             except Exception as exc:
-                report["truth"] = {"error": f"ground truth unavailable: {exc}"}
+                truth = {"error": f"ground truth unavailable: {exc}"}
         conn.publish_status({"root": status.upper(), "reason": reason, "done": True})
-    paths = (report.get("truth") or {}).pop("_paths", None)
+    paths = (truth or {}).pop("_paths", None)
+    report = RunReport(task=spec.task, task_file=str(task_path), robot=cfg.robot_id, status=status,
+                       reason=reason, reason_message=message, seconds=seconds, ipe=ipe, motions=motions,
+                       truth=truth).as_dict()
     if out_dir is not None:
         write_json_atomic(Path(out_dir) / REPORT_NAME, report)
         from mmpa_bt.app.plots import plot_run
@@ -290,12 +299,13 @@ def _ipe_beta(spec) -> int | None:
     return None
 
 
-def joint_limits_for(cfg):
-    """The planner's joint limits: the arm model's, capped by a real arm driver's configured
-    speed and acceleration caps (so that a plan is never refused by the driver's checks)."""
+def joint_limits_for(cfg) -> JointLimits:
+    """The planner's joint limits: those of the robot's ``arm_model``, capped by a real arm
+    driver's configured speed and acceleration caps (``ur.max_joint_speed_rad_s``,
+    ``ur.max_joint_acc_rad_s2``) so that a plan is never refused by the driver's checks."""
     from mmpa_bt.planning import JointLimits
 
-    limits = JointLimits.ur5e()
+    limits = JointLimits.for_model(cfg.arm_model)
     ur = cfg.ur or {}
     if "max_joint_speed_rad_s" in ur or "max_joint_acc_rad_s2" in ur:
         limits = JointLimits(

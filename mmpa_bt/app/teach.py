@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mmpa_bt.errors import MmpaError
 from mmpa_bt.task.bundle import Bundle, now_iso, save_bundle
 from mmpa_bt.app.connection import RobotConnection
 from mmpa_bt.geometry import inv_T
@@ -54,7 +55,7 @@ tree:
 """
 
 
-class TeachError(RuntimeError):
+class TeachError(MmpaError, RuntimeError):
     """Teaching could not be completed (nothing was written)."""
 
 
@@ -66,20 +67,24 @@ class TeachResult:
     reference_points: int
 
 
-def _wait_motion(arm, motion_id: str, timeout_s: float) -> None:
-    from drivers.interfaces import MotionState
+def _run_motion(arm, q: np.ndarray, t: np.ndarray, timeout_s: float) -> None:
+    """Move the arm through (N, 6) joints ``q`` (rad) at times ``t`` (s) and wait until it ends,
+    at most ``timeout_s`` s (then the arm is stopped). TeachError unless it succeeded; a
+    ``DriverError`` of the status request is passed on."""
+    from behaviors.async_request import AsyncRequest, RequestOutcome
 
-    deadline = time.monotonic() + timeout_s
-    while True:
-        st = arm.motion_status(motion_id)
-        if st.state == MotionState.SUCCEEDED:
-            return
-        if st.done:
-            raise TeachError(f"arm motion {motion_id} ended {st.state.value}: {st.error_code} {st.error_message}")
-        if time.monotonic() > deadline:
-            arm.stop()
-            raise TeachError(f"arm motion {motion_id} did not finish within {timeout_s:.0f} s")
-        time.sleep(0.01)
+    motion = AsyncRequest(status=arm.motion_status, cancel=lambda _motion_id: arm.stop())
+    motion_id = motion.start(lambda: arm.move_joints(q, t), deadline=time.monotonic() + timeout_s)
+    polled = motion.wait(period_s=0.01)
+    if polled.outcome is RequestOutcome.SUCCEEDED:
+        return
+    if polled.outcome is RequestOutcome.ERROR:
+        raise polled.error
+    if polled.outcome is RequestOutcome.TIMED_OUT:
+        motion.cancel()
+        raise TeachError(f"arm motion {motion_id} did not finish within {timeout_s:.0f} s")
+    st = polled.status
+    raise TeachError(f"arm motion {motion_id} ended {st.state.value}: {st.error_code} {st.error_message}")
 
 
 def _move_to(conn: RobotConnection, q_goal: np.ndarray, limits, speed_scale: float) -> None:
@@ -89,7 +94,7 @@ def _move_to(conn: RobotConnection, q_goal: np.ndarray, limits, speed_scale: flo
     plan = plan_transfer(arm.get_state().q, q_goal, limits, speed_scale)
     if not plan.ok:
         raise TeachError(f"cannot plan the move: {plan.message}")
-    _wait_motion(arm, arm.move_joints(plan.q, plan.t), timeout_s=60.0 + float(plan.t[-1]))
+    _run_motion(arm, plan.q, plan.t, timeout_s=60.0 + float(plan.t[-1]))
 
 
 def teach_scripted(task: str, out_dir: Path, cfg: RobotConfig, conn: RobotConnection, *,
@@ -98,8 +103,8 @@ def teach_scripted(task: str, out_dir: Path, cfg: RobotConfig, conn: RobotConnec
     """Teach ``task`` in the simulated world behind ``conn``; write ``out_dir/<task>.yaml``
     and ``out_dir/<task>.bundle``."""
     from mmpa_bt.app.demos import look_at_T_map_camera, map_path_to_base, valve_turn_T_map_tcp
+    from mmpa_bt.app.runner import joint_limits_for
     from mmpa_bt.kinematics import kinematics_for
-    from mmpa_bt.planning import JointLimits
     from mmpa_bt.rgbd import frame_to_cloud
 
     if demo not in SCRIPTED_DEMOS:
@@ -108,7 +113,7 @@ def teach_scripted(task: str, out_dir: Path, cfg: RobotConfig, conn: RobotConnec
         raise TeachError("scripted teaching needs the simulated robot (robot config kind: sim)")
     printer = printer or ProgressPrinter()
     kin = kinematics_for(cfg.arm_model)
-    limits = JointLimits.ur5e()
+    limits = joint_limits_for(cfg)
     landmarks = conn.world.config.demo
     arm, camera, base = conn.clients.arm, conn.clients.camera, conn.clients.base
 
@@ -147,8 +152,7 @@ def teach_scripted(task: str, out_dir: Path, cfg: RobotConfig, conn: RobotConnec
         seed = q
     q_path = np.asarray(q_path)
     _move_to(conn, q_path[0], limits, speed_scale=0.5)
-    motion = arm.move_joints(q_path, t - t[0])
-    _wait_motion(arm, motion, timeout_s=60.0 + float(t[-1]))
+    _run_motion(arm, q_path, t - t[0], timeout_s=60.0 + float(t[-1]))
     recorded = TaughtPath(t=t - t[0], T_base_tcp=np.stack([kin.fk(q) for q in q_path]), q=q_path, events=events)
     printer.line(f"path demonstrated and recorded: {len(recorded)} samples at {rate_hz:g} Hz over {recorded.t[-1]:.1f} s")
     _move_to(conn, state.q, limits, speed_scale=0.5)

@@ -36,6 +36,7 @@ from mmpa_bt.bench.paper_trials import (
     SiteBench,
     trial_entropy,
 )
+from mmpa_bt.errors import ConfigurationError
 
 SITES = ("site1", "site2", "site2p")
 SCENES = ("A.0", "A.1", "A.2", "A.3", "B.0", "B.1", "B.2", "B.3")
@@ -52,7 +53,7 @@ _ALPHAS = ([0.001, 0.0015, 0.002, 0.0025, 0.003], [0.25, 0.375, 0.5, 0.625, 0.75
 _BETAS = {"site1": [3, 4, 5, 6, 7], "site2": [3, 4, 5, 6, 7], "site2p": [8, 9, 10, 11, 12]}
 
 
-class BenchArgumentError(ValueError):
+class BenchArgumentError(ConfigurationError, ValueError):
     """A bad --site / --ablation / --trials value (exit status 2)."""
 
 
@@ -149,7 +150,7 @@ def _use_color(world_cfg) -> bool:
 
 def registration_config_for(use_color: bool, seed: int):
     """Registration settings of a run: the defaults, seeded; colourless (ICP) for scenes A.0 / B.0."""
-    from mmpa_bt.registration.pipeline import RegistrationConfig
+    from mmpa_bt.registration import RegistrationConfig
 
     return RegistrationConfig(seed=int(seed), colored=bool(use_color))
 
@@ -403,7 +404,7 @@ def run_cli(site: str, trials: int | None, seed: int, ablation: str | None, out:
 
     from drivers.interfaces import DriverError
     from mmpa_bt.bench.paper_report import load_paper
-    from mmpa_bt.app.connection import ConnectionError_
+    from mmpa_bt.app.connection import RobotConnectionError
     from mmpa_bt.app.teach import TeachError
 
     console = Console(highlight=False)
@@ -442,7 +443,7 @@ def run_cli(site: str, trials: int | None, seed: int, ablation: str | None, out:
         except KeyboardInterrupt:
             console.print("[red]interrupted[/red]: no results written")
             return 130
-        except (DriverError, TeachError, ConnectionError_, ValueError) as exc:
+        except (DriverError, TeachError, RobotConnectionError, ValueError) as exc:
             # the simulated robot could not be set up or taught: nothing to measure
             console.print(f"[red]error[/red]: the bench could not run: {type(exc).__name__}: {exc}")
             return 1

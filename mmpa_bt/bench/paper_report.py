@@ -12,6 +12,7 @@ positions"), per method.
 from __future__ import annotations
 
 import json
+from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +26,7 @@ METHOD_COLORS = {"ipe": "C2", "single_shot": "C0", "planar": "C1", "replay": "C3
 
 def paper_results_path() -> Path | None:
     """``shared/paper/results.json`` beside the repository (or inside it, on a copied checkout)."""
-    repo = Path(__file__).resolve().parents[2]
+    repo = Path(str(files("configs"))).resolve().parent      # configs/ is top-level in the repository
     for p in (repo.parent / "shared" / "paper" / "results.json", repo / "shared" / "paper" / "results.json"):
         if p.is_file():
             return p

@@ -226,9 +226,10 @@ class SiteBench:
         return path
 
     def _spec(self, path: Path):
+        from mmpa_bt.app.tree import NODE_TYPES
         from mmpa_bt.task.taskfile import load_task
 
-        return load_task(path, named_poses=set(self.cfg.named_poses))
+        return load_task(path, named_poses=set(self.cfg.named_poses), node_types=NODE_TYPES)
 
     # ------------------------------------------------------------------ world helpers
     def _reset_arm(self) -> None:
@@ -246,12 +247,12 @@ class SiteBench:
         from behaviors.blackboard import init_blackboard, make_client
         from behaviors.context import RobotContext
         from mmpa_bt.kinematics import kinematics_for
-        from mmpa_bt.planning import JointLimits
         from mmpa_bt.app.progress import ProgressPrinter
         from mmpa_bt.app.runner import (
             RunOptions,
             _bb_get,
             ipe_section,
+            joint_limits_for,
             tick_until_done,
             truth_section,
         )
@@ -268,7 +269,7 @@ class SiteBench:
         ctx = RobotContext(arm=arm, camera=self.conn.clients.camera, base=self.conn.clients.base,
                            kinematics=kinematics_for(self.cfg.arm_model), bundle=self.bundle,
                            T_tcp_camera=self.cfg.T_tcp_camera, named_poses=self.cfg.named_pose_arrays(),
-                           limits=JointLimits.ur5e(), registration_config=self.registration_config,
+                           limits=joint_limits_for(self.cfg), registration_config=self.registration_config,
                            on_event=printer.event)
         root = build_tree(spec, ctx)
         t0 = time.monotonic()

@@ -36,6 +36,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 
+from mmpa_bt.errors import TaughtDataError
 from mmpa_bt.geometry import T_from_xyz_quat, is_rigid, xyz_quat_from_T
 from mmpa_bt.path import TaughtPath
 from mmpa_bt.rgbd import Intrinsics, RGBDFrame
@@ -52,7 +53,7 @@ CACHE_DIR = "cache"
 PATH_COLUMNS = ["t", "x", "y", "z", "qx", "qy", "qz", "qw", "q1", "q2", "q3", "q4", "q5", "q6", "tool"]
 
 
-class BundleError(Exception):
+class BundleError(TaughtDataError):
     """A bundle is missing, malformed or corrupted. The message names file and field."""
 
 

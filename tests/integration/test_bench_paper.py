@@ -20,6 +20,8 @@ from mmpa_bt.bench.paper_trials import (
 )
 from mmpa_bt.geometry import T_from_xyzrpy, inv_T
 
+pytestmark = pytest.mark.slow
+
 SITE_KEYS = {"suc", "L_mean", "E_R_mean", "E_R_std", "E_t_mean", "E_t_std", "axis_error_mean", "axis_error_std",
              "path_error_mm", "register_s_median", "baselines"}
 
@@ -120,6 +122,7 @@ def test_planar_marker_sees_x_y_yaw_but_not_tilt() -> None:
 
 
 def test_task_files_of_the_bench_validate(tmp_path: Path) -> None:
+    from mmpa_bt.app.tree import NODE_TYPES
     from mmpa_bt.bench.paper_trials import execute_task_yaml
     from mmpa_bt.task.taskfile import load_task
 
@@ -128,7 +131,7 @@ def test_task_files_of_the_bench_validate(tmp_path: Path) -> None:
                                       ("replay", execute_task_yaml("replay"), None, None)):
         path = tmp_path / f"{name}.yaml"
         path.write_text(text)
-        spec = load_task(path, named_poses={"stow"}, require_bundle=False)
+        spec = load_task(path, named_poses={"stow"}, require_bundle=False, node_types=NODE_TYPES)
         types = [n.type for n in spec.nodes()]
         assert ("navigate" in types) == (name == "ipe")
         if beta is None:

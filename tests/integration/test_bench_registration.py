@@ -11,6 +11,8 @@ pytest.importorskip("open3d")
 
 from mmpa_bt.bench.registration import TUM_DIR, BenchSettings, run_bench, run_cli  # noqa: E402
 
+pytestmark = pytest.mark.slow
+
 
 def test_quick_bench_writes_results_tables_and_plot(tmp_path: Path) -> None:
     suites = ["sim", "tum"] if (TUM_DIR / "frames.txt").is_file() else ["sim"]

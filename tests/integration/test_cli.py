@@ -17,7 +17,7 @@ import pytest
 from typer.testing import CliRunner
 
 from mmpa_bt.app.cli import app
-from tests.conftest import EXAMPLE_TASK, REPO
+from tests.paths import EXAMPLE_TASK, REPO
 
 runner = CliRunner()
 

@@ -6,12 +6,15 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from mmpa_bt.app.connection import SimOptions
 from mmpa_bt.app.progress import ProgressPrinter
 from mmpa_bt.robot_config import load_robot_config
 from mmpa_bt.app.runner import run_task
-from tests.conftest import EXAMPLE_TASK
+from tests.paths import EXAMPLE_TASK
+
+pytestmark = pytest.mark.slow
 
 
 def _run(task: Path, out: Path, **sim) -> dict:

@@ -36,7 +36,7 @@ from mmpa_bt.kinematics import UR5E
 from mmpa_bt.app.progress import ProgressPrinter
 from mmpa_bt.robot_config import CONFIGS, load_robot_config
 from mmpa_bt.app.runner import run_task
-from tests.conftest import EXAMPLE_TASK
+from tests.paths import EXAMPLE_TASK
 from tests.fakes.clock import wait_until
 from tests.fakes.fake_nav2 import Nav2Script
 from tests.fakes.fake_realsense import FakeRealSense
@@ -47,7 +47,7 @@ from tests.fakes.sim_backed import (
     SimBackedURController,
 )
 
-pytestmark = pytest.mark.timeout(180)
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 
 ROBOT = "sim"                      # the robot the bundle was taught on, now reached through real drivers
 PARKING_ERROR = [0.03, -0.08, 0.0, 0.0, 0.0, 2.0]     # m, deg: where the Nav2 fake parks off the goal

@@ -15,7 +15,8 @@ from behaviors.plan_and_execute import PlanAndExecute
 from behaviors.retry import ReasonAwareRetry
 from behaviors.safety import Fail, MoveNamed, StopArm
 from mmpa_bt.geometry import T_from_xyzrpy, inv_T
-from mmpa_bt.task.nodes import (AdaptPathParams, AlphaParams, FailParams, IPEParams, MoveNamedParams, NavigateParams,
+from mmpa_bt.ipe import Alpha
+from mmpa_bt.task.nodes import (AdaptPathParams, FailParams, IPEParams, MoveNamedParams, NavigateParams,
                            PlanAndExecuteParams, StopArmParams)
 from tests.fakes.harness import STOW_Q, fresh_blackboard_fixture, make_world, tick_until_done
 
@@ -24,7 +25,7 @@ fresh_blackboard = pytest.fixture(autouse=True)(fresh_blackboard_fixture)
 
 def build_tree(ctx) -> py_trees.behaviour.Behaviour:
     """do_or_recover from DESIGN.md §5."""
-    ipe = IPEIteration("ipe", ctx, IPEParams(alpha=AlphaParams(translation_m=0.002, rotation_deg=0.5)))
+    ipe = IPEIteration("ipe", ctx, IPEParams(alpha=Alpha(translation_m=0.002, rotation_deg=0.5)))
     open_valve = py_trees.composites.Sequence("open_valve", memory=True, children=[
         Navigate("navigate", ctx, NavigateParams(timeout_s=120.0)),
         ReasonAwareRetry("retry", ipe, attempts=5, on_event=ctx.on_event),

@@ -1,8 +1,7 @@
-"""The /mmpa/ blackboard keys: initial values, first-failure reason, snapshots."""
+"""The /mmpa/ blackboard keys: initial values, first-failure reason."""
 
 from __future__ import annotations
 
-import numpy as np
 import py_trees
 import pytest
 from py_trees.common import Status
@@ -37,17 +36,6 @@ def test_init_resets_a_previous_run():
     bb.fail_with(Reason.NAV_FAILED, "x")
     bb.init_blackboard()
     assert bb.get("reason") is None and bb.get("last_failure") is None
-
-
-def test_snapshot_is_a_deep_copy():
-    client = bb.make_client("writer", write=("ipe_iterations", "dT_B"))
-    client.ipe_iterations = [{"k": 1}]
-    client.dT_B = np.eye(4)
-    snap = bb.snapshot()
-    snap["ipe_iterations"][0]["k"] = 99
-    snap["dT_B"][0, 3] = 5.0
-    assert bb.get("ipe_iterations") == [{"k": 1}] and bb.get("dT_B")[0, 3] == 0.0
-    assert set(snap) == set(bb.KEYS)
 
 
 def test_undeclared_keys_are_rejected():

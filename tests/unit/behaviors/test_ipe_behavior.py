@@ -13,14 +13,15 @@ from scipy.spatial.transform import Rotation
 from behaviors import blackboard as bb
 from behaviors.ipe import IPEIteration
 from mmpa_bt.geometry import T_from_xyzrpy, inv_T, make_T
-from mmpa_bt.task.nodes import AlphaParams, BaseOffsetLimits, IPEParams
+from mmpa_bt.ipe import Alpha
+from mmpa_bt.task.nodes import BaseOffsetLimits, IPEParams
 from tests.fakes.fake_bundle import T_TCP_CAMERA
 from tests.fakes.fake_camera import FakeCamera
 from tests.fakes.harness import fresh_blackboard_fixture, make_world, tick_until_done, tick_while
 
 fresh_blackboard = pytest.fixture(autouse=True)(fresh_blackboard_fixture)
 
-PARAMS = IPEParams(alpha=AlphaParams(translation_m=0.002, rotation_deg=0.5), timeout_s=60.0)
+PARAMS = IPEParams(alpha=Alpha(translation_m=0.002, rotation_deg=0.5), timeout_s=60.0)
 
 
 def _fk_final(world, motion_index: int = -1) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""IPE math: base-offset recovery, the iterative loop, eq. 19-20 component form, alpha."""
+"""IPE math: base-offset recovery, the iterative loop, eq. 19-20 component form, alpha, search views,
+plausibility."""
 
 from __future__ import annotations
 
@@ -20,14 +21,17 @@ from mmpa_bt.ipe import (
     Alpha,
     camera_offset_from_registration,
     camera_offset_within,
+    implausible_base_offset,
     next_sampling_T_base_camera,
     next_sampling_T_base_tcp,
-    offset_summary,
+    search_view_dT_B,
+    search_yaw_views,
     update_base_offset,
     update_base_offset_components,
 )
+from mmpa_bt.task.nodes import BaseOffsetLimits, IPEParams
 
-# Demo layout (LAYOUT.md): camera at base (0.25, 0, 0.40), looking forward 30 deg down,
+# A workbench layout like the demo world's: camera at base (0.25, 0, 0.40), looking forward 30 deg down,
 # optical x = -y_base. Hand-eye: translation (0, 0.07, 0.03).
 _Z = np.array([np.cos(np.radians(30)), 0.0, -np.sin(np.radians(30))])
 _X = np.array([0.0, -1.0, 0.0])
@@ -186,13 +190,59 @@ def test_alpha_defaults_and_validation() -> None:
         camera_offset_within(np.eye(4), (0.002, 0.5))  # type: ignore[arg-type]
 
 
-def test_offset_summary() -> None:
-    summary = offset_summary(T_from_xyzrpy([0.01, -0.02, 0.03, 1.0, -2.0, 3.0]))
-    assert np.allclose(summary["xyzrpy"], [0.01, -0.02, 0.03, 1.0, -2.0, 3.0], atol=1e-9)
-    assert np.isclose(summary["translation_m"], np.sqrt(0.0014))
-    assert 3.0 < summary["rotation_deg"] < 6.0
-    assert all(isinstance(v, float) for v in summary["xyzrpy"])
-    assert isinstance(summary["translation_m"], float) and isinstance(summary["rotation_deg"], float)
+def test_alpha_is_the_ipe_node_parameter() -> None:
+    # one type: the task tree's ipe node holds an Alpha, with the same defaults
+    params = IPEParams.model_validate({"alpha": {"translation_m": 0.001}})
+    assert type(params.alpha) is Alpha and params.alpha == Alpha(translation_m=0.001, rotation_deg=0.5)
+    assert IPEParams().alpha == Alpha()
+    assert isinstance(Alpha(translation_m=1).translation_m, float)
+    with pytest.raises(ValueError, match="rotation_rad"):
+        Alpha.model_validate({"rotation_rad": 0.01})     # unknown keys are refused
+    with pytest.raises(ValueError):
+        Alpha().translation_m = 0.1                     # frozen  # type: ignore[misc]
+
+
+def test_search_yaw_views() -> None:
+    assert search_yaw_views([25.0, -25.0]) == [0.0, 25.0, -25.0]
+    assert search_yaw_views([]) == [0.0]
+    views = search_yaw_views((10, -5.5))
+    assert views == [0.0, 10.0, -5.5] and all(type(v) is float for v in views)
+
+
+def test_search_view_dT_B_turns_the_base_about_z() -> None:
+    assert np.allclose(search_view_dT_B(0.0), np.eye(4), atol=1e-15)
+    dT_B = search_view_dT_B(25.0)
+    assert np.allclose(dT_B[:3, 3], 0.0) and np.allclose(dT_B[2, :3], [0.0, 0.0, 1.0])
+    assert np.isclose(rotation_angle_deg(dT_B), 25.0)
+    assert np.allclose(dT_B[:3, :3] @ [1.0, 0.0, 0.0], [np.cos(np.radians(25)), np.sin(np.radians(25)), 0.0])
+    # bit for bit what the IPE behaviour used to compute inline
+    assert np.array_equal(search_view_dT_B(-25.0),
+                          make_T(Rotation.from_euler("z", -25.0, degrees=True).as_matrix()))
+    # the camera goal of a search view is the taught camera pose turned about the base z axis
+    T_cam = next_sampling_T_base_camera(search_view_dT_B(90.0), T_BASE_CAMERA_0)
+    assert np.allclose(T_cam[:3, 3], [0.0, 0.25, 0.40], atol=1e-12)
+
+
+def test_implausible_base_offset() -> None:
+    limits = BaseOffsetLimits()                          # 1 m, 15 deg
+    assert implausible_base_offset(np.eye(4), limits) is None
+    assert implausible_base_offset(DT_B_TRUE, limits) is None
+    assert implausible_base_offset(make_T(np.eye(3), [1.0, 0.0, 0.0]), limits) is None   # bound inclusive
+    far = implausible_base_offset(make_T(np.eye(3), [0.9, 0.5, 0.0]), limits)
+    assert far == ("implausible estimate: the base would be 1.030 m from where it was taught "
+                   "(max_base_offset.translation_m 1)")
+    tilted = T_from_xyzrpy([0.0, 0.0, 0.0, 16.0, 0.0, 0.0])
+    assert implausible_base_offset(tilted, limits) == (
+        "implausible estimate: the base would be tilted by 16.0 deg against the taught base "
+        "(max_base_offset.tilt_deg 15)")
+    # a turn about z is no tilt, however large
+    assert implausible_base_offset(search_view_dT_B(90.0), limits) is None
+    assert implausible_base_offset(tilted, BaseOffsetLimits(tilt_deg=20.0)) is None
+    # translation is checked first
+    both = T_from_xyzrpy([2.0, 0.0, 0.0, 30.0, 0.0, 0.0])
+    assert "translation_m 0.5" in implausible_base_offset(both, BaseOffsetLimits(translation_m=0.5))
+    with pytest.raises(ValueError, match="4x4"):
+        implausible_base_offset(np.eye(3), limits)
 
 
 def test_malformed_transforms_raise() -> None:

@@ -7,8 +7,10 @@ import pytest
 
 from mmpa_bt.geometry import T_from_xyzrpy, make_T
 from mmpa_bt.kinematics import (
+    ARM_MODELS,
     UR5E,
     UR5E_DH,
+    UR_JOINT_VELOCITY_RAD_S,
     DHParams,
     URKinematics,
     default_ur_joint_limits,
@@ -173,3 +175,12 @@ def test_kinematics_for_known_and_unknown_models() -> None:
         assert np.allclose(kin.ik_nearest(kin.fk(q), q), q, atol=1e-8)
     with pytest.raises(ValueError, match="ur7x"):
         kinematics_for("ur7x")
+
+
+def test_every_arm_model_has_kinematics_and_joint_velocities() -> None:
+    assert ARM_MODELS == ("ur3e", "ur5e", "ur10e")
+    assert set(UR_JOINT_VELOCITY_RAD_S) == set(ARM_MODELS)
+    for model in ARM_MODELS:
+        kinematics_for(model)
+        velocity = np.asarray(UR_JOINT_VELOCITY_RAD_S[model])
+        assert velocity.shape == (6,) and np.all(velocity > 0)

@@ -52,6 +52,20 @@ def test_joint_limits_ur5e() -> None:
         JointLimits(position=lim.position, velocity=lim.velocity, acceleration=np.ones(5))
 
 
+def test_joint_limits_for_model() -> None:
+    assert JointLimits.for_model("ur5e").velocity.tobytes() == JointLimits.ur5e().velocity.tobytes()
+    assert JointLimits.for_model(" UR5e ").velocity.tobytes() == np.full(6, np.pi).tobytes()
+    ur10e = JointLimits.for_model("ur10e")
+    assert np.allclose(ur10e.velocity, np.radians([120, 120, 180, 180, 180, 180]))
+    assert np.allclose(JointLimits.for_model("ur3e").velocity, np.radians([180, 180, 180, 360, 360, 360]))
+    for model in ("ur3e", "ur5e", "ur10e"):
+        lim = JointLimits.for_model(model)
+        assert np.array_equal(lim.position, LIMITS.position)
+        assert np.array_equal(lim.acceleration, LIMITS.acceleration)
+    with pytest.raises(ValueError, match="unknown arm model 'ur7e'; known models"):
+        JointLimits.for_model("ur7e")
+
+
 def test_arc_path_plans_and_reproduces_poses() -> None:
     path = _arc_path()
     res = plan_path(path, Q_HOME, UR5E, LIMITS, speed_scale=1.0)
