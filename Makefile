@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed-stamp
 SYSTEM_LIBS := libusb-1.0-0 libgl1 libegl1 libgomp1
 DEMO_OUT ?= out/demo
 
-.PHONY: test demo bootstrap system-deps clean
+.PHONY: test test-fast lint demo bootstrap system-deps clean
 
 system-deps:
 	@if command -v dpkg >/dev/null 2>&1; then \
@@ -32,8 +32,17 @@ $(STAMP): pyproject.toml
 
 bootstrap: system-deps $(STAMP)
 
-test: bootstrap
+# the dependency rule of DESIGN.md §2 (import-linter contracts in pyproject.toml) and ruff
+lint: bootstrap
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/lint-imports
+
+test: lint
 	$(VENV)/bin/python -m pytest -q
+
+# the unit tests only: no end-to-end runs over zenoh, no benches (pytest marker `slow`)
+test-fast: lint
+	$(VENV)/bin/python -m pytest -q -m "not slow"
 
 demo: bootstrap
 	$(VENV)/bin/mmpa demo --out $(DEMO_OUT)

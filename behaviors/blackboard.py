@@ -26,7 +26,8 @@ Keys (value types; frames per DESIGN.md §3):
 
 from __future__ import annotations
 
-from typing import Any, Callable, Iterable
+from collections.abc import Callable, Iterable
+from typing import Any
 
 import py_trees
 

@@ -9,18 +9,19 @@ at teaching. ``named_poses`` are joint vectors in radians. ``clock`` returns sec
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Callable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from drivers.interfaces import ArmClient, BaseClient, CameraClient
 
 if TYPE_CHECKING:  # heavy or not-needed-at-import modules
-    from mmpa_bt.task.bundle import Bundle
     from mmpa_bt.kinematics import URKinematics
     from mmpa_bt.planning import JointLimits
     from mmpa_bt.registration import PreparedReference, RegistrationConfig, RegistrationResult
+    from mmpa_bt.task.bundle import Bundle
 
 #: ``register(source, target, init_T_target_source=None, config=None) -> RegistrationResult``
 RegisterFn = Callable[..., "RegistrationResult"]
@@ -41,16 +42,16 @@ class RobotContext:
     arm: ArmClient
     camera: CameraClient
     base: BaseClient
-    kinematics: "URKinematics"
-    bundle: "Bundle"
+    kinematics: URKinematics
+    bundle: Bundle
     T_tcp_camera: np.ndarray
     named_poses: dict[str, np.ndarray]
-    limits: "JointLimits"
-    registration_config: "RegistrationConfig | None" = None
+    limits: JointLimits
+    registration_config: RegistrationConfig | None = None
     on_event: EventSink | None = None
     register_fn: RegisterFn | None = None
     clock: Callable[[], float] = field(default=time.monotonic)
-    prepared_reference: "PreparedReference | None" = None
+    prepared_reference: PreparedReference | None = None
 
     def __post_init__(self) -> None:
         self.T_tcp_camera = np.asarray(self.T_tcp_camera, dtype=float)
@@ -58,8 +59,8 @@ class RobotContext:
             raise ValueError(f"T_tcp_camera: expected a 4x4 transform, got shape {self.T_tcp_camera.shape}")
         self.named_poses = {name: np.asarray(q, dtype=float).reshape(6) for name, q in self.named_poses.items()}
 
-    def register(self, source: Any, target: Any, config: "RegistrationConfig | None" = None,
-                 init_T_target_source: np.ndarray | None = None) -> "RegistrationResult":
+    def register(self, source: Any, target: Any, config: RegistrationConfig | None = None,
+                 init_T_target_source: np.ndarray | None = None) -> RegistrationResult:
         """Register ``source`` (current capture, camera k) against ``target`` (reference, camera 0)."""
         fn = self.register_fn
         if fn is None:

@@ -11,7 +11,8 @@ last attempt.
 
 from __future__ import annotations
 
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import py_trees
 from py_trees.common import Status

@@ -30,7 +30,7 @@ class Intrinsics:
                 "width": self.width, "height": self.height}
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "Intrinsics":
+    def from_dict(cls, d: dict[str, Any]) -> Intrinsics:
         return cls(fx=float(d["fx"]), fy=float(d["fy"]), cx=float(d["cx"]), cy=float(d["cy"]),
                    width=int(d["width"]), height=int(d["height"]))
 
@@ -77,7 +77,7 @@ def frame_points(frame: RGBDFrame, stride: int = 1, max_depth_m: float | None = 
     return pts, cols
 
 
-def frame_to_cloud(frame: RGBDFrame, stride: int = 1, max_depth_m: float | None = None) -> "o3d.geometry.PointCloud":
+def frame_to_cloud(frame: RGBDFrame, stride: int = 1, max_depth_m: float | None = None) -> o3d.geometry.PointCloud:
     """The coloured Open3D cloud of a frame, in the camera optical frame (metres)."""
     import open3d as o3d
 

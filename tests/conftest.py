@@ -6,10 +6,6 @@ from pathlib import Path
 
 import pytest
 
-from tests.paths import REPO
-
-EXAMPLE_TASK = REPO / "tasks" / "open_valve.yaml"
-
 
 @pytest.fixture
 def configs():

@@ -1,4 +1,4 @@
-# The demo world of the simulator (drivers/sim), laid out as in LAYOUT.md.
+# The demo world of the simulator (drivers/sim): the workbench of drivers/sim/scene/workbench.py.
 # Loaded by drivers.sim.config.load_world_config() (name "demo" or "workbench"); unknown keys
 # are errors. Every key below is optional: a missing one takes the default shown here.
 # Poses: [x, y, z, roll, pitch, yaw] in metres and degrees (extrinsic xyz), or a 4x4 matrix.

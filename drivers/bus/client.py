@@ -8,7 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from drivers.bus import messages, session as bus
+from drivers.bus import messages
+from drivers.bus import session as bus
 from drivers.interfaces import ArmState, DriverError, MotionStatus
 from mmpa_bt.path import TaughtPath
 from mmpa_bt.reasons import ErrorCode

@@ -80,7 +80,7 @@ class BusConfig(BaseModel):
         return v
 
     @classmethod
-    def from_file(cls, path: str | Path, **overrides: Any) -> "BusConfig":
+    def from_file(cls, path: str | Path, **overrides: Any) -> BusConfig:
         """A config that loads a zenoh json5 file (overrides as keyword fields)."""
         p = Path(path)
         if not p.is_file():
@@ -278,7 +278,7 @@ class AliveToken:
     def closed(self) -> bool:
         return self._closed
 
-    def __enter__(self) -> "AliveToken":
+    def __enter__(self) -> AliveToken:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -392,7 +392,7 @@ class LivelinessWatcher:
         except zenoh.ZError:
             pass
 
-    def __enter__(self) -> "LivelinessWatcher":
+    def __enter__(self) -> LivelinessWatcher:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -112,9 +112,13 @@ def _glyph_bank(rng_seed: int = 1234, n: int = 40) -> np.ndarray:
             for _ in range(r.integers(2, 5)):
                 kind = r.integers(0, 3)
                 if kind == 0:   # vertical stroke
-                    c = r.integers(0, 5); a, b = sorted(r.integers(0, 7, 2)); g[a:b + 1, c] = True
+                    c = r.integers(0, 5)
+                    a, b = sorted(r.integers(0, 7, 2))
+                    g[a:b + 1, c] = True
                 elif kind == 1:  # horizontal stroke
-                    rr = r.integers(0, 7); a, b = sorted(r.integers(0, 5, 2)); g[rr, a:b + 1] = True
+                    rr = r.integers(0, 7)
+                    a, b = sorted(r.integers(0, 5, 2))
+                    g[rr, a:b + 1] = True
                 else:            # diagonal
                     s = r.integers(0, 3)
                     for k in range(5):

@@ -169,7 +169,7 @@ class SimWorld:
         """Simulated seconds since the world started."""
         return (self._clock() - self._wall0) * self.config.speedup
 
-    def reseed(self, seed: "int | np.random.SeedSequence | None") -> None:
+    def reseed(self, seed: int | np.random.SeedSequence | None) -> None:
         """Re-seed the parking, camera and arm streams (as at construction from ``seed``)."""
         ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
         park_ss, cam_ss, arm_ss = ss.spawn(3)

@@ -14,7 +14,6 @@ import sys
 import tempfile
 from enum import Enum
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -52,7 +51,7 @@ def _parse_parking_error(text: str | None) -> tuple[float, float, float] | None:
     return values  # type: ignore[return-value]
 
 
-def _robot(robot: Optional[Path]):
+def _robot(robot: Path | None):
     from mmpa_bt.robot_config import load_robot_config
 
     try:
@@ -72,7 +71,7 @@ QUIET_OPT = typer.Option(False, "--quiet", "-q", help="print only the outcome")
 
 @app.command()
 def validate(tasks: list[Path] = typer.Argument(..., help="task YAML files"),
-             robot: Optional[Path] = ROBOT_OPT) -> None:
+             robot: Path | None = ROBOT_OPT) -> None:
     """Check task files and their bundles; exit 0 when all are valid, 1 otherwise."""
     from mmpa_bt.app.tree import NODE_TYPES
     from mmpa_bt.task.bundle import verify_bundle
@@ -94,8 +93,8 @@ def validate(tasks: list[Path] = typer.Argument(..., help="task YAML files"),
 @app.command()
 def show(task: Path, fmt: ShowFormat = typer.Option(ShowFormat.ascii, "--format", help="ascii or dot")) -> None:
     """Draw a task's tree (ascii, or graphviz dot)."""
-    from mmpa_bt.task.taskfile import load_task
     from mmpa_bt.app.tree import NODE_TYPES, render_ascii, render_dot
+    from mmpa_bt.task.taskfile import load_task
 
     try:
         spec = load_task(task, require_bundle=False, node_types=NODE_TYPES)
@@ -109,7 +108,7 @@ def _install_sigint_as_keyboard_interrupt() -> None:
     signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
-def _run(task: Path, cfg, out: Optional[Path], seed, parking_error, realtime, quiet) -> int:
+def _run(task: Path, cfg, out: Path | None, seed, parking_error, realtime, quiet) -> int:
     from mmpa_bt.app.connection import SimOptions
     from mmpa_bt.app.progress import ProgressPrinter
     from mmpa_bt.app.runner import run_task
@@ -145,19 +144,18 @@ def _run(task: Path, cfg, out: Optional[Path], seed, parking_error, realtime, qu
 
 
 @app.command()
-def run(task: Path, robot: Optional[Path] = ROBOT_OPT,
-        out: Optional[Path] = typer.Option(None, "--out", help="directory for report.json"),
-        seed: Optional[int] = SEED_OPT, parking_error: Optional[str] = PARK_OPT,
+def run(task: Path, robot: Path | None = ROBOT_OPT,
+        out: Path | None = typer.Option(None, "--out", help="directory for report.json"),
+        seed: int | None = SEED_OPT, parking_error: str | None = PARK_OPT,
         realtime: bool = REALTIME_OPT, quiet: bool = QUIET_OPT) -> None:
     """Run a task: exit 0 on success, 1 on task failure, 2 on a bad task file or bundle."""
     cfg = _robot(robot)
     raise typer.Exit(_run(task, cfg, out, seed, _parse_parking_error(parking_error), realtime, quiet))
 
 
-def _teach(name: str, cfg, out_dir: Path, scripted: str, seed, quiet) -> "object":
-    from mmpa_bt.app.connection import SimOptions, connect_robot
+def _teach(name: str, cfg, out_dir: Path, scripted: str, seed, quiet) -> object:
+    from mmpa_bt.app.connection import RobotConnectionError, SimOptions, connect_robot
     from mmpa_bt.app.progress import ProgressPrinter
-    from mmpa_bt.app.connection import RobotConnectionError
     from mmpa_bt.app.teach import TeachAborted, TeachError, teach_guided, teach_scripted
 
     printer = ProgressPrinter(_console(), quiet=quiet)
@@ -179,10 +177,10 @@ def _teach(name: str, cfg, out_dir: Path, scripted: str, seed, quiet) -> "object
 
 
 @app.command()
-def teach(name: str, robot: Optional[Path] = ROBOT_OPT,
+def teach(name: str, robot: Path | None = ROBOT_OPT,
           scripted: str = typer.Option("valve", "--scripted", help="scripted demonstration (simulation): valve"),
           out: Path = typer.Option(Path("tasks"), "--out", help="directory for NAME.yaml and NAME.bundle/"),
-          seed: Optional[int] = SEED_OPT, quiet: bool = QUIET_OPT) -> None:
+          seed: int | None = SEED_OPT, quiet: bool = QUIET_OPT) -> None:
     """Record a task bundle and a task file: in simulation a scripted demonstration, on a real
     robot guided prompts (freedrive, capture the reference, record the path by hand)."""
     cfg = _robot(robot)
@@ -191,8 +189,8 @@ def teach(name: str, robot: Optional[Path] = ROBOT_OPT,
 
 
 @app.command()
-def demo(out: Optional[Path] = typer.Option(None, "--out", help="directory for the task, its bundle and report.json"),
-         seed: Optional[int] = SEED_OPT, parking_error: Optional[str] = PARK_OPT,
+def demo(out: Path | None = typer.Option(None, "--out", help="directory for the task, its bundle and report.json"),
+         seed: int | None = SEED_OPT, parking_error: str | None = PARK_OPT,
          realtime: bool = REALTIME_OPT, quiet: bool = QUIET_OPT) -> None:
     """Teach a demo task in simulation, then run it (the whole loop of the paper)."""
     pe = _parse_parking_error(parking_error)
@@ -212,16 +210,16 @@ def demo(out: Optional[Path] = typer.Option(None, "--out", help="directory for t
 
 
 @app.command()
-def sim(world: Optional[Path] = typer.Option(None, "--world", help="world config YAML (default: the demo world)"),
+def sim(world: Path | None = typer.Option(None, "--world", help="world config YAML (default: the demo world)"),
         listen: str = typer.Option("tcp/127.0.0.1:7447", "--listen", help="zenoh endpoint to listen on"),
-        seed: Optional[int] = SEED_OPT) -> None:
+        seed: int | None = SEED_OPT) -> None:
     """Serve the simulated drivers (arm, camera, base, truth) until Ctrl-C."""
     import threading
 
     from pydantic import ValidationError
 
-    from drivers.bus.session import BusConfig, open_session
     from drivers.bus.serve import serve_drivers
+    from drivers.bus.session import BusConfig, open_session
     from drivers.sim.arm import SimArm
     from drivers.sim.base import SimBase
     from drivers.sim.camera import SimCamera
@@ -257,8 +255,8 @@ def driver(kind: DriverKind, robot: Path = typer.Option(..., "--robot", help="ro
     """Serve a real driver (arm: UR via ur_rtde, camera: RealSense, base: Nav2) until Ctrl-C."""
     import threading
 
-    from drivers.bus.session import BusConfig, open_session
     from drivers.bus.serve import serve_drivers
+    from drivers.bus.session import BusConfig, open_session
 
     cfg = _robot(robot)
     if cfg.kind != "real" or cfg.bus.config is None:
@@ -292,7 +290,7 @@ def driver(kind: DriverKind, robot: Path = typer.Option(..., "--robot", help="ro
                 close()
 
 
-def _make_driver(kind: "DriverKind", cfg, session):
+def _make_driver(kind: DriverKind, cfg, session):
     """The real driver named by ``kind``, configured from the robot config."""
     if kind == DriverKind.arm:
         from drivers.ur.driver import URArm
@@ -321,7 +319,7 @@ app.add_typer(bench_app, name="bench")
 
 @bench_app.command("registration")
 def bench_registration(quick: bool = typer.Option(False, "--quick", help="fewer pairs (a smoke run)"),
-                       suite: Optional[list[str]] = typer.Option(None, "--suite", help="sim and/or tum (default both)"),
+                       suite: list[str] | None = typer.Option(None, "--suite", help="sim and/or tum (default both)"),
                        out: Path = typer.Option(Path("out/bench-registration"), "--out")) -> None:
     """Registration: ours against the paper's straightforward pipeline, same pairs, one run."""
     from mmpa_bt.bench.registration import run_cli
@@ -331,10 +329,10 @@ def bench_registration(quick: bool = typer.Option(False, "--quick", help="fewer 
 
 @bench_app.command("paper")
 def bench_paper(site: str = typer.Option("site1", "--site", help="site1, site2, site2p or all"),
-                trials: Optional[int] = typer.Option(None, "--trials", min=1,
+                trials: int | None = typer.Option(None, "--trials", min=1,
                                                      help="trials per site (default 30) or per scene (default 10)"),
                 seed: int = typer.Option(0, "--seed"),
-                ablation: Optional[str] = typer.Option(None, "--ablation", help="alpha, beta or scenes"),
+                ablation: str | None = typer.Option(None, "--ablation", help="alpha, beta or scenes"),
                 out: Path = typer.Option(Path("out/bench-paper"), "--out")) -> None:
     """The paper's experiments on the simulator, with its figures beside ours."""
     from mmpa_bt.bench.paper import run_cli

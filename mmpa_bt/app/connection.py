@@ -8,10 +8,11 @@ runner reaches them through a second session, exactly as it reaches real drivers
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 from mmpa_bt.errors import DriverFault
 from mmpa_bt.robot_config import RobotConfig
@@ -87,9 +88,9 @@ def _sim_world(cfg: RobotConfig, sim: SimOptions):
 def connect_robot(cfg: RobotConfig, sim: SimOptions | None = None) -> Iterator[RobotConnection]:
     """Reach the robot's drivers; in simulation start them first. Everything is closed on exit."""
     from drivers.bus import messages as protocol
-    from drivers.bus.session import BusConfig, RunnerPresence, open_loopback_pair, open_session
     from drivers.bus.client import connect_clients
     from drivers.bus.serve import serve_drivers
+    from drivers.bus.session import BusConfig, RunnerPresence, open_loopback_pair, open_session
 
     timeout_s = cfg.request_timeout_s
     with ExitStack() as stack:

@@ -225,12 +225,12 @@ def run_task(task_path: Path, cfg, *, out_dir: Path | None, sim_options=None,
     before any driver is contacted when the task or its bundle is bad."""
     from behaviors.blackboard import init_blackboard
     from behaviors.context import RobotContext
-    from mmpa_bt.task.bundle import BundleError, load_bundle
     from mmpa_bt.app.connection import connect_robot
     from mmpa_bt.app.report import RunReport
-    from mmpa_bt.kinematics import kinematics_for
-    from mmpa_bt.task.taskfile import load_task
     from mmpa_bt.app.tree import NODE_TYPES, build_tree
+    from mmpa_bt.kinematics import kinematics_for
+    from mmpa_bt.task.bundle import BundleError, load_bundle
+    from mmpa_bt.task.taskfile import load_task
 
     printer = printer or ProgressPrinter()
     options = options or RunOptions()

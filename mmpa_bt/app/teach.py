@@ -16,13 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
-from mmpa_bt.errors import MmpaError
-from mmpa_bt.task.bundle import Bundle, now_iso, save_bundle
 from mmpa_bt.app.connection import RobotConnection
+from mmpa_bt.app.progress import ProgressPrinter
+from mmpa_bt.errors import MmpaError
 from mmpa_bt.geometry import inv_T
 from mmpa_bt.path import TaughtPath
-from mmpa_bt.app.progress import ProgressPrinter
 from mmpa_bt.robot_config import RobotConfig
+from mmpa_bt.task.bundle import Bundle, now_iso, save_bundle
 
 SCRIPTED_DEMOS = ("valve",)
 

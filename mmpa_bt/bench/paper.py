@@ -198,6 +198,7 @@ def run_paper(sites: list[str], trials: int | None, seed: int, ablation: str | N
               advance: Advance | None = None, set_total: Callable[[int], None] | None = None,
               speedup: float = BENCH_SPEEDUP, paper: dict[str, Any] | None = None) -> dict[str, Any]:
     """Run the experiment (or one ablation) and write results.json, tables.md and the plots to ``out``."""
+    from mmpa_bt.app.runner import write_json_atomic
     from mmpa_bt.bench.paper_report import (
         load_paper,
         plot_error_vs_iteration,
@@ -205,7 +206,6 @@ def run_paper(sites: list[str], trials: int | None, seed: int, ablation: str | N
         plot_tip_positions,
         write_tables,
     )
-    from mmpa_bt.app.runner import write_json_atomic
 
     paper = load_paper() if paper is None else paper
     advance = advance or (lambda _msg: None)
@@ -403,9 +403,9 @@ def run_cli(site: str, trials: int | None, seed: int, ablation: str | None, out:
     )
 
     from drivers.interfaces import DriverError
-    from mmpa_bt.bench.paper_report import load_paper
     from mmpa_bt.app.connection import RobotConnectionError
     from mmpa_bt.app.teach import TeachError
+    from mmpa_bt.bench.paper_report import load_paper
 
     console = Console(highlight=False)
     try:

@@ -174,11 +174,11 @@ class SiteBench:
 
     # ------------------------------------------------------------------ lifecycle
     def __enter__(self) -> Self:
-        from mmpa_bt.task.bundle import load_bundle
         from mmpa_bt.app.connection import SimOptions, connect_robot
         from mmpa_bt.app.progress import ProgressPrinter
-        from mmpa_bt.robot_config import load_robot_config
         from mmpa_bt.app.teach import teach_scripted
+        from mmpa_bt.robot_config import load_robot_config
+        from mmpa_bt.task.bundle import load_bundle
 
         self.cfg = self.robot_config or load_robot_config()
         stack = contextlib.ExitStack()
@@ -246,7 +246,6 @@ class SiteBench:
         """Build the tree of ``task_file``, tick it to the end, return outcome + IPE + truth."""
         from behaviors.blackboard import init_blackboard, make_client
         from behaviors.context import RobotContext
-        from mmpa_bt.kinematics import kinematics_for
         from mmpa_bt.app.progress import ProgressPrinter
         from mmpa_bt.app.runner import (
             RunOptions,
@@ -257,6 +256,7 @@ class SiteBench:
             truth_section,
         )
         from mmpa_bt.app.tree import build_tree
+        from mmpa_bt.kinematics import kinematics_for
 
         spec = self._spec(task_file)
         init_blackboard()

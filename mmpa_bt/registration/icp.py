@@ -129,7 +129,7 @@ def icp(src: Level, tgt: Level, T_init: np.ndarray, max_distance_m: float, max_i
     n_corr = 0
     it = 0
     early = False
-    for it in range(1, max_iterations + 1):
+    for it in range(1, max_iterations + 1):  # noqa: B007  (`it` is reported after the loop)
         c = correspond(src.points, tgt, T, max_distance_m)
         n_corr = len(c.p)
         if n_corr < min_correspondences:

@@ -28,7 +28,7 @@ import os
 import shutil
 import tempfile
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -127,7 +127,7 @@ class Bundle:
     T_base_tcp_sampling: np.ndarray
     T_tcp_camera: np.ndarray
     intrinsics: Intrinsics
-    reference: "o3d.geometry.PointCloud"
+    reference: o3d.geometry.PointCloud
     path: TaughtPath
     #: the RGB-D frame the reference was made from (None in bundles without reference_rgbd.npz)
     reference_frame: RGBDFrame | None = None
@@ -151,7 +151,7 @@ def sha256_file(path: Path) -> str:
 
 
 def now_iso() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+    return datetime.now(UTC).isoformat(timespec="seconds")
 
 
 # ---------------------------------------------------------------- path.csv

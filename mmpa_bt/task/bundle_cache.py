@@ -21,15 +21,15 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from mmpa_bt.task.bundle import Bundle
     from mmpa_bt.registration import PreparedReference, RegistrationConfig
+    from mmpa_bt.task.bundle import Bundle
 
 __all__ = ["prepared_reference_for", "cache_path", "load_cached", "save_cached"]
 
 
-def _key(bundle: "Bundle", cfg: "RegistrationConfig") -> str | None:
-    from mmpa_bt.task.bundle import REFERENCE, REFERENCE_FRAME
+def _key(bundle: Bundle, cfg: RegistrationConfig) -> str | None:
     from mmpa_bt.registration import config_fingerprint
+    from mmpa_bt.task.bundle import REFERENCE, REFERENCE_FRAME
 
     shas = bundle.file_sha256 or {}
     if REFERENCE not in shas:
@@ -38,7 +38,7 @@ def _key(bundle: "Bundle", cfg: "RegistrationConfig") -> str | None:
     return hashlib.sha256(blob.encode()).hexdigest()[:24]
 
 
-def cache_path(bundle: "Bundle", cfg: "RegistrationConfig") -> Path | None:
+def cache_path(bundle: Bundle, cfg: RegistrationConfig) -> Path | None:
     """Where the prepared reference of ``bundle`` under ``cfg`` is cached (None: not from disk)."""
     from mmpa_bt.task.bundle import CACHE_DIR
 
@@ -48,7 +48,7 @@ def cache_path(bundle: "Bundle", cfg: "RegistrationConfig") -> Path | None:
     return Path(bundle.source_dir) / CACHE_DIR / f"prepared-{key}.npz"
 
 
-def load_cached(path: Path, fingerprint: str) -> "PreparedReference | None":
+def load_cached(path: Path, fingerprint: str) -> PreparedReference | None:
     """The cached reference, or None when missing, corrupted (checksum) or made otherwise."""
     from mmpa_bt.registration import PreparedReference
 
@@ -68,7 +68,7 @@ def load_cached(path: Path, fingerprint: str) -> "PreparedReference | None":
     return prep if prep.fingerprint == fingerprint else None
 
 
-def save_cached(prep: "PreparedReference", path: Path) -> bool:
+def save_cached(prep: PreparedReference, path: Path) -> bool:
     """Write ``prep`` and its checksum atomically; False (nothing written) when that fails."""
     buf = io.BytesIO()
     np.savez(buf, **prep.to_arrays())
@@ -93,7 +93,7 @@ def save_cached(prep: "PreparedReference", path: Path) -> bool:
     return True
 
 
-def prepared_reference_for(bundle: "Bundle", config: "RegistrationConfig | None" = None) -> "PreparedReference":
+def prepared_reference_for(bundle: Bundle, config: RegistrationConfig | None = None) -> PreparedReference:
     """The bundle's prepared reference (cached on disk when the bundle was loaded from one)."""
     from mmpa_bt.registration import RegistrationConfig, config_fingerprint, prepare_reference
 

@@ -1,4 +1,4 @@
-"""A Bundle for the demo world of LAYOUT.md, without a reference cloud (registration is faked).
+"""A Bundle for the demo world (drivers/sim/scene/workbench.py), without a reference cloud (registration is faked).
 
 Frames: T_map_mobile = identity (taught parking pose), T_mobile_base = (0.25, 0, 0.55),
 hand-eye T_tcp_camera = (0, 0.07, 0.03). Sampling camera at map (0.50, 0, 0.95) looking
@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from mmpa_bt.task.bundle import Bundle
 from mmpa_bt.geometry import inv_T, make_T
 from mmpa_bt.path import TaughtPath
 from mmpa_bt.rgbd import Intrinsics
+from mmpa_bt.task.bundle import Bundle
 
 T_MOBILE_BASE = make_T(t=[0.25, 0.0, 0.55])
 T_TCP_CAMERA = make_T(t=[0.0, 0.07, 0.03])
@@ -30,7 +30,7 @@ def _Rx(angle_rad: float) -> np.ndarray:
 
 
 def sampling_T_map_camera() -> np.ndarray:
-    """The taught sampling camera pose in the map (LAYOUT.md)."""
+    """The taught sampling camera pose in the map."""
     c, s = np.cos(np.radians(30.0)), np.sin(np.radians(30.0))
     x = np.array([0.0, -1.0, 0.0])
     z = np.array([c, 0.0, -s])

@@ -10,8 +10,9 @@ k = 2. Scripted outcomes per call: ``"exact"``, ``"not_converged"``, ``"degenera
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 

@@ -10,8 +10,8 @@ import pytest
 
 from mmpa_bt.app.connection import SimOptions
 from mmpa_bt.app.progress import ProgressPrinter
-from mmpa_bt.robot_config import load_robot_config
 from mmpa_bt.app.runner import run_task
+from mmpa_bt.robot_config import load_robot_config
 from tests.paths import EXAMPLE_TASK
 
 pytestmark = pytest.mark.slow

@@ -25,18 +25,17 @@ import numpy as np
 import pytest
 import yaml
 
+from drivers.bus.serve import serve_drivers
 from drivers.bus.session import BusConfig, free_tcp_port, open_session, wait_connected
 from drivers.nav2.config import Nav2Config
 from drivers.nav2.driver import Nav2Base
 from drivers.realsense.driver import RealSenseCamera
-from drivers.bus.serve import serve_drivers
 from drivers.ur.driver import URArm
-from mmpa_bt.task.bundle import load_bundle
-from mmpa_bt.kinematics import UR5E
 from mmpa_bt.app.progress import ProgressPrinter
-from mmpa_bt.robot_config import CONFIGS, load_robot_config
 from mmpa_bt.app.runner import run_task
-from tests.paths import EXAMPLE_TASK
+from mmpa_bt.kinematics import UR5E
+from mmpa_bt.robot_config import CONFIGS, load_robot_config
+from mmpa_bt.task.bundle import load_bundle
 from tests.fakes.clock import wait_until
 from tests.fakes.fake_nav2 import Nav2Script
 from tests.fakes.fake_realsense import FakeRealSense
@@ -46,6 +45,7 @@ from tests.fakes.sim_backed import (
     SimBackedNav2Server,
     SimBackedURController,
 )
+from tests.paths import EXAMPLE_TASK
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(180)]
 

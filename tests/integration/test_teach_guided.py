@@ -13,10 +13,10 @@ from drivers.sim.base import SimBase
 from drivers.sim.camera import SimCamera
 from drivers.sim.config import load_world_config
 from drivers.sim.world import SimWorld
-from mmpa_bt.task.bundle import load_bundle
 from mmpa_bt.app.progress import ProgressPrinter
-from mmpa_bt.robot_config import load_robot_config
 from mmpa_bt.app.teach import TeachAborted, TeachError, teach_guided
+from mmpa_bt.robot_config import load_robot_config
+from mmpa_bt.task.bundle import load_bundle
 from tests.fakes.clock import wait_until
 from tests.fakes.fake_teachable_arm import FakeTeachableArm
 

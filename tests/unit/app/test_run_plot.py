@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mmpa_bt.geometry import make_T
 from mmpa_bt.app.plots import plot_run
+from mmpa_bt.geometry import make_T
 
 PNG = b"\x89PNG\r\n\x1a\n"
 ALPHA = {"translation_m": 0.002, "rotation_deg": 0.5}

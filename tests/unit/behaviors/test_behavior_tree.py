@@ -16,8 +16,15 @@ from behaviors.retry import ReasonAwareRetry
 from behaviors.safety import Fail, MoveNamed, StopArm
 from mmpa_bt.geometry import T_from_xyzrpy, inv_T
 from mmpa_bt.ipe import Alpha
-from mmpa_bt.task.nodes import (AdaptPathParams, FailParams, IPEParams, MoveNamedParams, NavigateParams,
-                           PlanAndExecuteParams, StopArmParams)
+from mmpa_bt.task.nodes import (
+    AdaptPathParams,
+    FailParams,
+    IPEParams,
+    MoveNamedParams,
+    NavigateParams,
+    PlanAndExecuteParams,
+    StopArmParams,
+)
 from tests.fakes.harness import STOW_Q, fresh_blackboard_fixture, make_world, tick_until_done
 
 fresh_blackboard = pytest.fixture(autouse=True)(fresh_blackboard_fixture)

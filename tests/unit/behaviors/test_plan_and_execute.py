@@ -9,9 +9,9 @@ from py_trees.common import Status
 from behaviors import blackboard as bb
 from behaviors.plan_and_execute import PlanAndExecute
 from mmpa_bt.geometry import T_from_xyzrpy, make_T
-from mmpa_bt.task.nodes import PlanAndExecuteParams
 from mmpa_bt.path import adapt_path
 from mmpa_bt.planning import plan_path
+from mmpa_bt.task.nodes import PlanAndExecuteParams
 from tests.fakes.harness import fresh_blackboard_fixture, make_world, tick_until_done
 
 fresh_blackboard = pytest.fixture(autouse=True)(fresh_blackboard_fixture)

@@ -10,8 +10,8 @@ from behaviors import blackboard as bb
 from behaviors.ipe import IPEIteration
 from behaviors.retry import ReasonAwareRetry
 from mmpa_bt.geometry import T_from_xyzrpy
-from mmpa_bt.task.nodes import IPEParams
 from mmpa_bt.reasons import Reason
+from mmpa_bt.task.nodes import IPEParams
 from tests.fakes.harness import fresh_blackboard_fixture, make_world, tick_until_done
 
 fresh_blackboard = pytest.fixture(autouse=True)(fresh_blackboard_fixture)

@@ -8,8 +8,8 @@ from py_trees.common import Status
 
 from behaviors import blackboard as bb
 from behaviors.safety import Fail, MoveNamed, StopArm
-from mmpa_bt.task.nodes import FailParams, MoveNamedParams, StopArmParams
 from mmpa_bt.reasons import Reason
+from mmpa_bt.task.nodes import FailParams, MoveNamedParams, StopArmParams
 from tests.fakes.harness import HOME_Q, STOW_Q, fresh_blackboard_fixture, make_world, tick_until_done
 
 fresh_blackboard = pytest.fixture(autouse=True)(fresh_blackboard_fixture)

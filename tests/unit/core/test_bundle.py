@@ -9,10 +9,10 @@ import open3d as o3d
 import pytest
 import yaml
 
-from mmpa_bt.task.bundle import Bundle, BundleError, load_bundle, now_iso, save_bundle, verify_bundle
 from mmpa_bt.geometry import T_from_xyzrpy
 from mmpa_bt.path import TaughtPath
 from mmpa_bt.rgbd import Intrinsics
+from mmpa_bt.task.bundle import Bundle, BundleError, load_bundle, now_iso, save_bundle, verify_bundle
 
 
 def _bundle() -> Bundle:
@@ -57,7 +57,7 @@ def test_failed_write_keeps_old_bundle(tmp_path: Path) -> None:
     d = save_bundle(_bundle(), tmp_path / "t.bundle")
     bad = _bundle()
     bad.T_map_mobile = np.full((4, 4), np.nan)
-    with pytest.raises(Exception):
+    with pytest.raises(ValueError):
         save_bundle(bad, d)
     assert load_bundle(d).task == "t"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["t.bundle"]

@@ -12,10 +12,10 @@ import yaml
 o3d = pytest.importorskip("open3d")
 
 import mmpa_bt.registration as registration  # noqa: E402
-from mmpa_bt.task.bundle import CACHE_DIR, REFERENCE_FRAME, BundleError, load_bundle, save_bundle, verify_bundle  # noqa: E402
 from mmpa_bt.registration import RegistrationConfig, register  # noqa: E402
-from mmpa_bt.task.bundle_cache import cache_path, prepared_reference_for  # noqa: E402
 from mmpa_bt.rgbd import Intrinsics, RGBDFrame, frame_to_cloud  # noqa: E402
+from mmpa_bt.task.bundle import CACHE_DIR, REFERENCE_FRAME, BundleError, load_bundle, save_bundle, verify_bundle  # noqa: E402
+from mmpa_bt.task.bundle_cache import cache_path, prepared_reference_for  # noqa: E402
 from tests.fakes.fake_bundle import make_bundle  # noqa: E402
 
 K = Intrinsics(fx=615.0, fy=615.0, cx=319.5, cy=239.5, width=640, height=480)

@@ -9,16 +9,24 @@ Two kinds of data, no downloads:
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 
 o3d = pytest.importorskip("open3d")
 
-from mmpa_bt.geometry import E_R, E_t, T_from_xyz_quat, T_from_xyzrpy, inv_T, make_T, rotation_angle_deg, transform_points  # noqa: E402
+from mmpa_bt.geometry import (  # noqa: E402
+    E_R,
+    E_t,
+    T_from_xyz_quat,
+    T_from_xyzrpy,
+    inv_T,
+    make_T,
+    rotation_angle_deg,
+    transform_points,
+)
 from mmpa_bt.registration import STAGES, RegistrationConfig, RegistrationResult, prepare_reference, register  # noqa: E402
 from mmpa_bt.rgbd import Intrinsics, RGBDFrame, frame_to_cloud  # noqa: E402
-from tests.paths import SHARED_DATA
+from tests.paths import SHARED_DATA  # noqa: E402
 
 TUM_DIR = SHARED_DATA / "tum_fr1_plant"
 DEMO_K = Intrinsics(fx=615.0, fy=615.0, cx=319.5, cy=239.5, width=640, height=480)
@@ -334,7 +342,7 @@ def test_low_fitness_keeps_estimate_but_is_not_converged(workbench):
 
 def test_icp_error_is_a_status(workbench, monkeypatch):
     """ICP finding nothing at a finer level (e.g. the source vanished): a failed result with the reason."""
-    import mmpa_bt.registration.refine as registration_refine   # where the ICP levels are run
+    import mmpa_bt.registration.refine as registration_refine  # where the ICP levels are run
 
     source, target, _ = workbench
     real_icp = registration_refine.icp

@@ -19,12 +19,6 @@ from mmpa_bt.geometry import E_R, E_t, T_from_xyzrpy, inv_T, make_T  # noqa: E40
 from mmpa_bt.registration import RegistrationConfig, prepare_reference, register  # noqa: E402
 from mmpa_bt.rgbd import Intrinsics, RGBDFrame  # noqa: E402
 
-
-
-
-
-
-
 K = Intrinsics(fx=615.0, fy=615.0, cx=319.5, cy=239.5, width=640, height=480)
 BOARD_M = 1.6
 _TEX_PX = 2048

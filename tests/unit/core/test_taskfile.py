@@ -118,7 +118,7 @@ def test_null_params_and_bare_type_name_mean_defaults(tmp_path: Path) -> None:
 
 def test_parameters_are_frozen(tmp_path: Path) -> None:
     spec = load_task(tree(tmp_path, "navigate: {timeout_s: 3}\n"))
-    with pytest.raises(Exception):
+    with pytest.raises(ValueError, match="frozen"):
         spec.tree.params.timeout_s = 5.0  # type: ignore[misc]
 
 

@@ -10,12 +10,22 @@ import pydantic
 import pytest
 import zenoh
 
-from tests.fakes.clock import wait_until
 from drivers.bus import messages as protocol
-from drivers.bus.session import (AliveToken, BusConfig, BusError, LivelinessWatcher, RunnerPresence,
-                         free_tcp_port, loopback_pair, open_loopback_pair, open_session, request,
-                         request_bytes)
+from drivers.bus.session import (
+    AliveToken,
+    BusConfig,
+    BusError,
+    LivelinessWatcher,
+    RunnerPresence,
+    free_tcp_port,
+    loopback_pair,
+    open_loopback_pair,
+    open_session,
+    request,
+    request_bytes,
+)
 from drivers.interfaces import DriverError
+from tests.fakes.clock import wait_until
 from tests.paths import REPO
 
 ROOT = REPO

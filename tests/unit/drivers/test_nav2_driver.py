@@ -12,12 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from drivers.bus.client import ZenohBaseClient
+from drivers.bus.serve import serve_drivers
 from drivers.bus.session import open_loopback_pair
 from drivers.interfaces import BaseClient, DriverError, MotionState
-from drivers.bus.client import ZenohBaseClient
 from drivers.nav2.config import Nav2Config, Nav2ConfigError
 from drivers.nav2.driver import Nav2Base
-from drivers.bus.serve import serve_drivers
 from mmpa_bt.geometry import T_from_xyzrpy
 from mmpa_bt.robot_config import RobotConfig
 from tests.fakes.clock import wait_until

@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from drivers.bus.client import ZenohCameraClient
+from drivers.bus.serve import serve_drivers
 from drivers.bus.session import open_loopback_pair
 from drivers.interfaces import CameraClient, DriverError
-from drivers.bus.client import ZenohCameraClient
 from drivers.realsense.config import RealSenseConfig, RealSenseConfigError
 from drivers.realsense.driver import RealSenseCamera
-from drivers.bus.serve import serve_drivers
 from mmpa_bt.robot_config import RobotConfig
 from tests.fakes.fake_realsense import FakeDevice, FakeRealSense, option, stream
 from tests.fakes.fake_realsense import format as rs_format

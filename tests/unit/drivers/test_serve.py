@@ -11,15 +11,15 @@ import time
 import numpy as np
 import pytest
 
-from tests.fakes.clock import wait_until
 from drivers.bus import messages as protocol
 from drivers.bus import session as bus
-from drivers.bus.session import RunnerPresence, open_session
-from drivers.interfaces import ArmClient, BaseClient, CameraClient, DriverError, MotionState
 from drivers.bus.client import connect_clients
 from drivers.bus.serve import serve_drivers
+from drivers.bus.session import RunnerPresence, open_session
+from drivers.interfaces import ArmClient, BaseClient, CameraClient, DriverError, MotionState
 from mmpa_bt.geometry import T_from_xyzrpy
 from tests.fakes.bus_fakes import FakeArm, FakeBase, FakeCamera, ManualClock
+from tests.fakes.clock import wait_until
 
 ROBOT = "r1"
 
@@ -181,7 +181,7 @@ NAN_ROW = "[NaN, 0, 0, 0, 0, 0]"
     ("move_joints", b'{"v": 2, "q_waypoints": [[0,0,0,0,0,0]], "t_s": [1]}', "schema version"),
     ("move_joints", b'{"v": 1, "t_s": [1]}', "missing field 'q_waypoints'"),
     ("move_joints", b'{"v": 1, "q_waypoints": [[0,0,0,0,0]], "t_s": [1]}', r"shape \(N, 6\)"),
-    ("move_joints", ('{"v": 1, "q_waypoints": [%s], "t_s": [1]}' % NAN_ROW).encode(), "non-finite"),
+    ("move_joints", ('{"v": 1, "q_waypoints": [' + NAN_ROW + '], "t_s": [1]}').encode(), "non-finite"),
     ("motion_status", b'{"v": 1}', "missing field 'motion_id'"),
     ("motion_status", b'{"v": 1, "motion_id": 7}', "non-empty string"),
 ])

@@ -12,10 +12,10 @@ import pytest
 
 from drivers.bus import messages as protocol
 from drivers.bus import session as bus
-from drivers.bus.session import RunnerPresence
-from drivers.interfaces import DriverError, MotionState, TeachableArmClient
 from drivers.bus.client import ZenohArmClient
 from drivers.bus.serve import serve_drivers
+from drivers.bus.session import RunnerPresence
+from drivers.interfaces import DriverError, MotionState, TeachableArmClient
 from drivers.ur.driver import URArm
 from mmpa_bt.kinematics import UR5E
 from mmpa_bt.path import TaughtPath
