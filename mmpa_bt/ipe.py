@@ -23,7 +23,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.spatial.transform import Rotation
 
-from mmpa_bt.geometry import inv_T, make_T, rotation_angle_deg, translation_norm
+from mmpa_bt.geometry import as_rigid, inv_T, make_T, rotation_angle_deg, translation_norm
 
 __all__ = [
     "Alpha",
@@ -71,16 +71,7 @@ class BaseOffsetBound(Protocol):
 
 
 def _check_T(T: np.ndarray, name: str) -> np.ndarray:
-    arr = np.asarray(T, dtype=float)
-    if arr.shape != (4, 4):
-        raise ValueError(f"{name} must be 4x4, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite (contains NaN or inf)")
-    R = arr[:3, :3]
-    if (not np.allclose(R @ R.T, np.eye(3), atol=_RIGID_TOL) or abs(np.linalg.det(R) - 1.0) > _RIGID_TOL
-            or not np.allclose(arr[3], [0.0, 0.0, 0.0, 1.0], atol=_RIGID_TOL)):
-        raise ValueError(f"{name} is not a rigid transform")
-    return arr
+    return as_rigid(T, name, tol=_RIGID_TOL)
 
 
 def camera_offset_from_registration(T_target_source: np.ndarray) -> np.ndarray:

@@ -37,7 +37,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 
 from mmpa_bt.errors import TaughtDataError
-from mmpa_bt.geometry import T_from_xyz_quat, is_rigid, xyz_quat_from_T
+from mmpa_bt.geometry import T_from_xyz_quat, as_rigid, xyz_quat_from_T
 from mmpa_bt.path import TaughtPath
 from mmpa_bt.rgbd import Intrinsics, RGBDFrame
 
@@ -61,9 +61,7 @@ def _check_T(value: Any) -> list[list[float]]:
     T = np.asarray(value, dtype=float)
     if T.shape != (4, 4):
         raise ValueError(f"expected a 4x4 matrix, got shape {T.shape}")
-    if not is_rigid(T, tol=1e-5):
-        raise ValueError("not a rigid transform (rotation not orthonormal or last row not 0 0 0 1)")
-    return T.tolist()
+    return as_rigid(T, "the matrix", tol=1e-5).tolist()
 
 
 class _Strict(BaseModel):
