@@ -13,6 +13,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,6 +24,12 @@ from mmpa_bt.geometry import inv_T
 from mmpa_bt.path import TaughtPath
 from mmpa_bt.robot_config import RobotConfig
 from mmpa_bt.task.bundle import Bundle, now_iso, save_bundle
+
+if TYPE_CHECKING:
+    import open3d as o3d
+
+    from drivers.interfaces import CameraClient
+    from mmpa_bt.rgbd import RGBDFrame
 
 SCRIPTED_DEMOS = ("valve",)
 
@@ -105,7 +112,6 @@ def teach_scripted(task: str, out_dir: Path, cfg: RobotConfig, conn: RobotConnec
     from mmpa_bt.app.demos import look_at_T_map_camera, map_path_to_base, valve_turn_T_map_tcp
     from mmpa_bt.app.runner import joint_limits_for
     from mmpa_bt.kinematics import kinematics_for
-    from mmpa_bt.rgbd import frame_to_cloud
 
     if demo not in SCRIPTED_DEMOS:
         raise TeachError(f"unknown scripted demonstration {demo!r} (known: {', '.join(SCRIPTED_DEMOS)})")
@@ -130,11 +136,7 @@ def teach_scripted(task: str, out_dir: Path, cfg: RobotConfig, conn: RobotConnec
         raise TeachError("the sampling pose of the demo world is out of the arm's reach")
     _move_to(conn, q_sampling, limits, speed_scale=0.5)
     state = arm.get_state()
-    frame = camera.capture()
-    cloud = frame_to_cloud(frame)
-    if len(cloud.points) < 1000:
-        raise TeachError(f"the reference capture has only {len(cloud.points)} points: is the scene in view?")
-    reference = cloud.voxel_down_sample(reference_voxel_m) if reference_voxel_m > 0 else cloud
+    frame, reference = _capture_reference(camera, reference_voxel_m, "scene")
     printer.line(f"reference captured: {frame.valid_count()} depth readings -> {len(reference.points)} points "
                  f"(voxel {reference_voxel_m * 1000:.1f} mm)")
 
@@ -159,6 +161,20 @@ def teach_scripted(task: str, out_dir: Path, cfg: RobotConfig, conn: RobotConnec
 
     return _write_task(task, Path(out_dir), cfg, T_map_mobile, state.q, kin.fk(state.q), frame, reference,
                        recorded, demo=f"--scripted {demo}", printer=printer)
+
+
+def _capture_reference(camera: CameraClient, reference_voxel_m: float, what: str) -> tuple[RGBDFrame, o3d.geometry.PointCloud]:
+    """Capture the taught reference: the RGB-D frame and its coloured cloud (camera frame, m),
+    voxel-downsampled by ``reference_voxel_m`` (0: as captured). Raises TeachError when fewer
+    than 1000 points are seen (``what`` names what should be in view)."""
+    from mmpa_bt.rgbd import frame_to_cloud
+
+    frame = camera.capture()
+    cloud = frame_to_cloud(frame)
+    if len(cloud.points) < 1000:
+        raise TeachError(f"the reference capture has only {len(cloud.points)} points: is the {what} in view?")
+    reference = cloud.voxel_down_sample(reference_voxel_m) if reference_voxel_m > 0 else cloud
+    return frame, reference
 
 
 def _write_task(task: str, out_dir: Path, cfg: RobotConfig, T_map_mobile: np.ndarray, sampling_q: np.ndarray,
@@ -205,7 +221,6 @@ def teach_guided(task: str, out_dir: Path, cfg: RobotConfig, conn: RobotConnecti
     of input) or any failure leaves no partial bundle, and freedrive is switched off.
     """
     from mmpa_bt.kinematics import kinematics_for
-    from mmpa_bt.rgbd import frame_to_cloud
 
     printer = printer or ProgressPrinter()
     arm, camera, base = conn.clients.arm, conn.clients.camera, conn.clients.base
@@ -221,11 +236,7 @@ def teach_guided(task: str, out_dir: Path, cfg: RobotConfig, conn: RobotConnecti
         printer.line("freedrive is ON: guide the arm by hand")
         _prompt(ask, "Place the camera so that it sees the workbench, then press Enter to capture the reference: ")
         state = arm.get_state()
-        frame = camera.capture()
-        cloud = frame_to_cloud(frame)
-        if len(cloud.points) < 1000:
-            raise TeachError(f"the reference capture has only {len(cloud.points)} points: is the workbench in view?")
-        reference = cloud.voxel_down_sample(reference_voxel_m) if reference_voxel_m > 0 else cloud
+        frame, reference = _capture_reference(camera, reference_voxel_m, "workbench")
         printer.line(f"reference captured: {frame.valid_count()} depth readings -> {len(reference.points)} points")
         _prompt(ask, "Move to the start of the task, then press Enter to START recording the path: ")
         arm.start_recording(rate_hz)
