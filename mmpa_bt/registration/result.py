@@ -12,10 +12,33 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["STAGES", "RegistrationResult", "StageFailed", "plain_message"]
+__all__ = ["STAGES", "PoseUncertainty", "RegistrationResult", "StageFailed", "plain_message"]
 
 #: the stages of :func:`~mmpa_bt.registration.pipeline.register`, in order (``RegistrationResult.stages``)
 STAGES = ("prepare", "preprocess", "init", "global", "icp", "verdict")
+
+
+@dataclass(frozen=True)
+class PoseUncertainty:
+    """How far the estimate may be from the truth, with its parts (:mod:`.uncertainty`).
+
+    Translation terms are errors of ``T_target_source``'s translation (metres, the source camera
+    origin in the target frame: E_t, paper eq. 24); rotation terms are in units of E_R (eq. 23,
+    ``||I - R_gt R^T||_F``, about sqrt(2) x the angle in radians).
+    ``sigma_*``: from the finest level's Gauss-Newton information and its residuals (the local
+    precision); ``disagreement_*``: between the geometric estimate and a coloured re-estimate
+    from it (two independent cues that a right pose satisfies both; 0 when colourless);
+    ``raw_*`` = sqrt(sigma^2 + disagreement^2); ``bound_*`` = ``uncertainty_scale`` x raw: the
+    predicted 95 % bound, calibrated on real sequences (see the config field)."""
+
+    sigma_t_m: float
+    sigma_R: float
+    disagreement_t_m: float
+    disagreement_R: float
+    raw_t_m: float
+    raw_R: float
+    bound_t_m: float
+    bound_R: float
 
 
 @dataclass
@@ -32,7 +55,10 @@ class RegistrationResult:
     accepted), ``"fgr"`` or ``"image"``. ``target_coverage``: fraction of finest target points
     with a source point within the finest distance; ``color_coverage`` those agreeing in
     colour (None when colourless), ``color_correlation`` the intensity correlation over the
-    overlap. ``eigenvalues``: the normalised information's spectrum.
+    overlap. ``eigenvalues``: the normalised information's spectrum. ``uncertainty``: the
+    predicted error bound of the estimate (None when there is no final estimate or it failed
+    before the bound was computed); ``converged`` requires it within ``max_error_t_m`` and
+    ``max_error_R``.
     """
 
     T_target_source: np.ndarray | None
@@ -57,6 +83,7 @@ class RegistrationResult:
     candidates: dict[str, float] = field(default_factory=dict)
     candidate_transforms: dict[str, np.ndarray] = field(default_factory=dict)
     corroborated_by: list[str] = field(default_factory=list)
+    uncertainty: PoseUncertainty | None = None
 
 
 class StageFailed(Exception):
