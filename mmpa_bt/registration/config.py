@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 __all__ = ["RegistrationConfig", "config_or_default"]
@@ -124,6 +125,30 @@ class RegistrationConfig(BaseModel):
     color_information_weight: float = Field(4.0, ge=0, description="weight of the colour part of the "
                                                                     "normalised information (degeneracy "
                                                                     "test)")
+    # real sensors: depth noise and the predicted error bound (mmpa_bt.registration.uncertainty)
+    depth_noise_per_m2: float = Field(
+        0.0016, ge=0,
+        description="depth noise sigma = this x z^2 (m, z in m): Kinect-class structured light, about 4 cm at "
+                    "5 m (Khoshelham and Elberink 2012; Nguyen et al. 2012 fit 0.0012 + 0.0019 (z - 0.4)^2); "
+                    "overlap counts a point within max(correspondence distance, noise_sigmas x sigma(z)), so "
+                    "far, noisy points still count as seen; at a wrist camera's 0.3-0.8 m the term is below "
+                    "the correspondence distance and changes nothing")
+    noise_sigmas: float = Field(3.0, ge=0, description="see depth_noise_per_m2")
+    uncertainty_iterations: int = Field(6, gt=0, description="iterations of the re-estimate with the other "
+                                                              "cue (colour / geometry) at the finest level")
+    # fitted on fr1_desk + fr3_teddy (leave-one-sequence-out figures for all three sequences in
+    # mmpa bench registration --suite real, calibration); fr1_plant and the simulator were held out
+    uncertainty_floor_t_m: float = Field(
+        0.0125, ge=0, description="predicted 95 % translation bound = this + uncertainty_scale_t x raw "
+                                   "uncertainty (m): the part no cue of one capture sees (sensor timing, "
+                                   "calibration; on the real suites also the ground truth's own error)")
+    uncertainty_scale_t: float = Field(1.5, gt=0, description="see uncertainty_floor_t_m")
+    uncertainty_floor_R: float = Field(0.02, ge=0, description="the same for rotation (E_R)")
+    uncertainty_scale_R: float = Field(1.5, gt=0, description="see uncertainty_floor_R")
+    max_error_t_m: float = Field(
+        0.04, gt=0, description="a predicted translation bound (E_t of T_target_source, m) above this -> "
+                                "failed ('uncertain'): 20 % under the 5 cm that counts as a wrong estimate")
+    max_error_R: float = Field(0.08, gt=0, description="the same for rotation (E_R, 0.1 counts as wrong)")
     seed: int = 0
 
     @model_validator(mode="after")
@@ -141,6 +166,13 @@ class RegistrationConfig(BaseModel):
     def icp_distance(self, voxel_m: float) -> float:
         """ICP correspondence distance (m) at a level of voxel ``voxel_m`` (m)."""
         return self.icp_distance_factor * voxel_m
+
+    def overlap_distance(self, voxel_m: float, z_m: np.ndarray) -> np.ndarray:
+        """Per point: the distance (m) within which a point of depth ``z_m`` (m, its own camera)
+        counts as overlapping at a level of voxel ``voxel_m``: the correspondence distance, or
+        ``noise_sigmas`` x the depth noise where that is larger."""
+        return np.maximum(self.icp_distance(voxel_m),
+                          self.noise_sigmas * self.depth_noise_per_m2 * np.square(np.asarray(z_m, dtype=float)))
 
 
 def config_or_default(config: Any) -> RegistrationConfig:

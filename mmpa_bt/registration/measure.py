@@ -18,7 +18,7 @@ from mmpa_bt.registration.icp import evaluate
 from mmpa_bt.registration.prepare import Level, PreparedReference
 from mmpa_bt.registration.source import Source
 
-__all__ = ["score_index", "score", "target_coverage", "Measurement", "Measurer"]
+__all__ = ["score_index", "score", "source_fitness", "target_coverage", "Measurement", "Measurer"]
 
 
 def score_index(ref: PreparedReference) -> int:
@@ -35,19 +35,38 @@ def score(src: Source, ref: PreparedReference, cfg: RegistrationConfig, T: np.nd
     return cfit if cfit is not None else fit
 
 
-def target_coverage(src: Level, tgt: Level, distance_m: float, T_target_source: np.ndarray, colored: bool,
-                    color_tolerance: float) -> tuple[float, float | None, float]:
-    """Fraction of target points with a transformed source point within ``distance_m``,
-    and (coloured) the fraction whose nearest such point also matches in colour, and the
-    correlation of target and source intensities over those pairs (0 when undefined)."""
+def _within(dist: np.ndarray, distance_m: float | np.ndarray) -> np.ndarray:
+    """The matches of a bounded KD-tree query that lie within their (per-point) distance."""
+    return np.isfinite(dist) & (dist <= distance_m)
+
+
+def source_fitness(src: Level, tgt: Level, T: np.ndarray, distance_m: float | np.ndarray) -> tuple[float, float]:
+    """(fitness, inlier rmse m): the fraction of source points with a target point within
+    ``distance_m`` (m; one per source point, or one for all) after ``T``, and their RMS distance."""
+    if len(src.points) == 0:
+        return 0.0, 0.0
+    P = src.points @ T[:3, :3].T + T[:3, 3]
+    dist, _ = tgt.tree.query(P, k=1, distance_upper_bound=float(np.max(distance_m)), workers=-1)
+    near = _within(dist, distance_m)
+    rmse = float(np.sqrt(np.mean(dist[near] ** 2))) if near.any() else 0.0
+    return float(near.mean()), rmse
+
+
+def target_coverage(src: Level, tgt: Level, distance_m: float | np.ndarray, T_target_source: np.ndarray,
+                    colored: bool, color_tolerance: float) -> tuple[float, float | None, float]:
+    """Fraction of target points with a transformed source point within ``distance_m`` (m; one
+    per target point, or one for all), and (coloured) the fraction whose nearest such point also
+    matches in colour, and the correlation of target and source intensities over those pairs
+    (0 when undefined)."""
     from scipy.spatial import cKDTree
 
     src_pts = src.points @ T_target_source[:3, :3].T + T_target_source[:3, 3]
     if len(src_pts) == 0 or len(tgt.points) == 0:
         return 0.0, (0.0 if colored else None), 0.0
     # the source is capped: judge coverage on target points at the source's sampling density
-    dist, idx = cKDTree(src_pts).query(tgt.points, k=1, distance_upper_bound=distance_m)
-    near = np.isfinite(dist)
+    dist, idx = cKDTree(src_pts).query(tgt.points, k=1, distance_upper_bound=float(np.max(distance_m)),
+                                       workers=-1)
+    near = _within(dist, distance_m)
     coverage = float(near.mean())
     if not colored:
         return coverage, None, 0.0
@@ -89,11 +108,14 @@ class Measurer:
         key = T.tobytes()
         if key not in self._measured:
             src, ref, cfg = self.src, self.ref, self.cfg
-            fit, rmse, _ = evaluate(src.fine, ref.fine, T, cfg.icp_distance(ref.fine.voxel_m))
+            # noise-aware: a far point counts within its depth noise (cfg.overlap_distance)
+            fit, rmse = source_fitness(src.fine, ref.fine, T,
+                                       cfg.overlap_distance(ref.fine.voxel_m, src.fine.points[:, 2]))
             # the finest (capped) source against the target at the score level
             lv = ref.levels[score_index(ref)]
             self._measured[key] = Measurement(fit, rmse, *target_coverage(
-                src.fine, lv, cfg.icp_distance(lv.voxel_m), T, src.colored, cfg.color_tolerance))
+                src.fine, lv, cfg.overlap_distance(lv.voxel_m, lv.points[:, 2]), T, src.colored,
+                cfg.color_tolerance))
         return self._measured[key]
 
     def overlap(self, T: np.ndarray) -> float:

@@ -28,8 +28,9 @@ class PoseUncertainty:
     ``sigma_*``: from the finest level's Gauss-Newton information and its residuals (the local
     precision); ``disagreement_*``: between the geometric estimate and a coloured re-estimate
     from it (two independent cues that a right pose satisfies both; 0 when colourless);
-    ``raw_*`` = sqrt(sigma^2 + disagreement^2); ``bound_*`` = ``uncertainty_scale`` x raw: the
-    predicted 95 % bound, calibrated on real sequences (see the config field)."""
+    ``raw_*`` = sqrt(sigma^2 + disagreement^2); ``bound_*`` = ``uncertainty_floor_*`` +
+    ``uncertainty_scale_*`` x raw: the predicted 95 % bound, calibrated on real sequences (see
+    the config fields)."""
 
     sigma_t_m: float
     sigma_R: float

@@ -21,9 +21,11 @@ from mmpa_bt.registration.config import RegistrationConfig
 from mmpa_bt.registration.icp import analyse_constraints, evaluate
 from mmpa_bt.registration.measure import Measurement, Measurer, score_index
 from mmpa_bt.registration.prepare import PreparedReference
+from mmpa_bt.registration.result import PoseUncertainty
 from mmpa_bt.registration.source import Source
+from mmpa_bt.registration.uncertainty import pose_uncertainty
 
-__all__ = ["Verdict", "verdict", "judge"]
+__all__ = ["Verdict", "verdict", "judge", "uncertain"]
 
 
 @dataclass
@@ -37,6 +39,7 @@ class Verdict:
     eigenvalues: np.ndarray
     degenerate: bool = False
     weak_directions: list[str] = field(default_factory=list)
+    uncertainty: PoseUncertainty | None = None
 
     def result_fields(self) -> dict[str, Any]:
         """The fields of :class:`~mmpa_bt.registration.result.RegistrationResult` it decides."""
@@ -44,7 +47,7 @@ class Verdict:
         fields: dict[str, Any] = dict(
             fitness=m.fitness, inlier_rmse=m.inlier_rmse, target_coverage=m.coverage,
             color_coverage=m.color_coverage, color_correlation=m.color_correlation if self.colored else None,
-            eigenvalues=self.eigenvalues)
+            eigenvalues=self.eigenvalues, uncertainty=self.uncertainty)
         if self.degenerate:
             fields.update(degenerate=True, weak_directions=self.weak_directions)
         return fields
@@ -108,4 +111,17 @@ def verdict(T: np.ndarray, method: Method, src: Source, ref: PreparedReference, 
         return Verdict("degenerate: the view does not constrain " + "; ".join(cons.weak_directions)
                        + f" (normalised information eigenvalues < {cfg.degenerate_eigenvalue:g})",
                        m, colored, cons.eigenvalues, degenerate=True, weak_directions=cons.weak_directions)
-    return Verdict(None, m, colored, cons.eigenvalues)
+    # the finest level ended coloured (see refine.refine_levels): the other cue is geometry
+    final_colored = colored and not (planar and method is Method.IMAGE) and (planar or cfg.fine_colored)
+    u = pose_uncertainty(src, ref, cfg, T, final_colored)
+    return Verdict(uncertain(u, cfg), m, colored, cons.eigenvalues, uncertainty=u)
+
+
+def uncertain(u: PoseUncertainty, cfg: RegistrationConfig) -> str | None:
+    """The failure text when the predicted bound exceeds ``max_error_t_m`` or ``max_error_R``, or None."""
+    if u.bound_t_m <= cfg.max_error_t_m and u.bound_R <= cfg.max_error_R:
+        return None
+    return (f"uncertain: predicted error bound {u.bound_t_m * 1000:.1f} mm / E_R {u.bound_R:.3f} exceeds "
+            f"max_error_t_m {cfg.max_error_t_m * 1000:.0f} mm / max_error_R {cfg.max_error_R:.2f} "
+            f"(precision {u.sigma_t_m * 1000:.1f} mm / {u.sigma_R:.4f}; geometry and colour disagree by "
+            f"{u.disagreement_t_m * 1000:.1f} mm / {u.disagreement_R:.4f})")
