@@ -328,7 +328,7 @@ app.add_typer(bench_app, name="bench")
 
 @bench_app.command("registration")
 def bench_registration(quick: bool = typer.Option(False, "--quick", help="fewer pairs (a smoke run)"),
-                       suite: list[str] | None = typer.Option(None, "--suite", help="sim and/or tum (default both)"),
+                       suite: list[str] | None = typer.Option(None, "--suite", help="sim, tum and/or real (default sim and tum)"),
                        out: Path = typer.Option(Path("out/bench-registration"), "--out")) -> None:
     """Registration: ours against the paper's straightforward pipeline, same pairs, one run."""
     from mmpa_bt.bench.registration import run_cli

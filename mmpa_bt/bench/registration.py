@@ -17,6 +17,9 @@ Suites:
 - ``tum``: the real TUM RGB-D fr1/plant frames in ``../shared/data/tum_fr1_plant``: frame 0
   against each later frame and each frame against its neighbour (target = the earlier frame).
   Ground truth ``inv(T_world_cam_target) @ T_world_cam_source``. Success: E_t < 5 cm.
+- ``real``: every sequence of :data:`mmpa_bt.bench.real_data.SEQUENCES`, pairs in motion bins, four
+  methods (``ours``, ``ours_cloud``, ``ours_init``, ``reference``): see :mod:`mmpa_bt.bench.reg_real`.
+  Writes ``results["real"]``, its section of ``tables.md`` and ``calibration.png``.
 
 ``ours`` counts as a success only when it also claims one (``converged``). Writes
 ``results.json`` (``{suite: {method: {pairs, median_s, E_R_mean, E_t_mean, E_t_median,
@@ -46,16 +49,19 @@ SUCCESS = {"sim": {"E_t": 0.01, "E_R": 0.02}, "tum": {"E_t": 0.05, "E_R": None}}
 
 @dataclass
 class BenchSettings:
-    """How many pairs: per parking site and small offsets (sim), and TUM pairs (None: all)."""
+    """How many pairs: per parking site and small offsets (sim), TUM pairs (None: all), real pairs
+    per motion bin (None: all) and the real sequences (None: all of SEQUENCES)."""
 
     sim_per_site: int = 8
     sim_small: int = 8
     tum_max_pairs: int | None = None
     seed: int = 0
+    real_per_bin: int | None = 20
+    real_sequences: tuple[str, ...] | None = None
 
     @classmethod
     def quick(cls) -> BenchSettings:
-        return cls(sim_per_site=2, sim_small=2, tum_max_pairs=4)
+        return cls(sim_per_site=2, sim_small=2, tum_max_pairs=4, real_per_bin=3)
 
 
 @dataclass
@@ -286,6 +292,11 @@ def run_bench(suites: list[str], out: Path, settings: BenchSettings,
     out.mkdir(parents=True, exist_ok=True)
     results: dict[str, Any] = {}
     for name in suites:
+        if name == "real":
+            from mmpa_bt.bench.reg_real import run_real
+
+            results["real"] = run_real(settings.real_per_bin, settings.real_sequences, settings.seed, progress)
+            continue
         if name == "sim":
             suite = sim_pairs(settings)
         elif name == "tum":
@@ -293,14 +304,22 @@ def run_bench(suites: list[str], out: Path, settings: BenchSettings,
                 raise FileNotFoundError(f"tum suite: {TUM_DIR / 'frames.txt'} not found")
             suite = tum_pairs(settings)
         else:
-            raise ValueError(f"unknown suite {name!r} (sim, tum)")
+            raise ValueError(f"unknown suite {name!r} (sim, tum, real)")
         results[name] = _run_suite(suite, progress)
-    speed = {s: results[s]["reference"]["median_s"] / results[s]["ours"]["median_s"] for s in results}
+    paired = [s for s in results if s != "real"]
+    speed = {s: results[s]["reference"]["median_s"] / results[s]["ours"]["median_s"] for s in paired}
     results["speedup_by_suite"] = speed
     results["speedup_median"] = speed.get("sim", next(iter(speed.values()), None))
     (out / "results.json").write_text(json.dumps(results, indent=2))
-    (out / "tables.md").write_text(_tables(results))
-    _plot(results, out / "registration.png")
+    tables = _tables(results)
+    if "real" in results:
+        from mmpa_bt.bench.reg_real_report import plot_calibration, real_tables
+
+        tables += "\n" + real_tables(results["real"])
+        plot_calibration(results["real"], out / "calibration.png")
+    (out / "tables.md").write_text(tables)
+    if paired:
+        _plot(results, out / "registration.png")
     return results
 
 
@@ -313,5 +332,7 @@ def run_cli(quick: bool, suites: list[str] | None, out: Path) -> int:
         print(f"mmpa bench registration: {exc}")
         return 2
     print((Path(out) / "tables.md").read_text())
-    print(f"speed-up (median): {results['speedup_median']:.1f}x; wrote {Path(out) / 'results.json'}")
+    if results["speedup_median"] is not None:
+        print(f"speed-up (median): {results['speedup_median']:.1f}x")
+    print(f"wrote {Path(out) / 'results.json'}")
     return 0
