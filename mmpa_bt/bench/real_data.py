@@ -204,7 +204,7 @@ def choose_pairs(name: str, frames: list[RealFrame], per_bin: int | None, seed: 
                 by_bin[which].append(RealPair(name, a.index, b.index, T, angle, trans, which))
     rng = np.random.default_rng(seed)
     pairs: list[RealPair] = []
-    for which, got in by_bin.items():
+    for got in by_bin.values():
         if per_bin is not None and len(got) > per_bin:
             keep = np.sort(rng.choice(len(got), size=per_bin, replace=False))
             got = [got[k] for k in keep]
