@@ -194,14 +194,17 @@ class URKinematics:
             if abs(c5) > 1.0 + 1e-9:
                 continue
             c5 = float(np.clip(c5, -1.0, 1.0))
-            a5 = float(np.arccos(c5))
+            xz = x6[0] * s1 - x6[1] * c1  # = s5 c6
+            yz = y6[0] * s1 - y6[1] * c1  # = -s5 s6
+            # |s5| from the rotation, not sin(arccos(c5)): near c5 = 1 arccos turns rounding of
+            # 1e-16 into 1e-8 rad, which would hide the singularity and leave t6 to noise
+            s5_abs = float(np.hypot(xz, yz))
+            a5 = float(np.arctan2(s5_abs, c5))
             for t5 in (a5, -a5):
-                s5 = np.sin(t5)
-                if abs(s5) < _WRIST_SINGULAR_EPS:
+                if s5_abs < _WRIST_SINGULAR_EPS:
                     t6 = theta6_pref
                 else:
-                    xz = x6[0] * s1 - x6[1] * c1  # = s5 c6
-                    yz = y6[0] * s1 - y6[1] * c1  # = -s5 s6
+                    s5 = s5_abs if t5 >= 0 else -s5_abs
                     t6 = float(np.arctan2(-yz / s5, xz / s5))
                 T45 = _dh_T(t5, d5, 0.0, al[4])
                 T56 = _dh_T(t6, d6, 0.0, al[5])
