@@ -77,7 +77,7 @@ def real_tables(real: dict[str, Any]) -> str:
              "CC BY 4.0). Target = the earlier frame (the taught view).",
              "",
              f"Methods: `ours` = register(frame, target frame prepared once), no guess; `ours_cloud` = the same on "
-             f"coloured clouds (no image stage); `ours_init` = `ours` with init = I (IPE's guess); `reference` = "
+             f"coloured clouds (image stage on their renderings); `ours_init` = `ours` with init = I (IPE's guess); `reference` = "
              f"the paper's FPFH + FGR + 3-scale coloured ICP (always claims). Pairs: at most {d['per_bin']} per "
              f"motion bin (seed {d['seed']}), methods in alternating order.",
              "",

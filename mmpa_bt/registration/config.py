@@ -69,7 +69,8 @@ class RegistrationConfig(BaseModel):
                                                  "unreliable: image stage first, colour at the finest level")
     fine_colored: bool = Field(False, description="colour term at the finest level even when the geometry is "
                                                   "well conditioned (it is always used on flat targets)")
-    image_features: bool = Field(True, description="use the colour images (ORB) when both sides have one")
+    image_features: bool = Field(True, description="use the colour images (ORB) when both sides have one (a "
+                                                   "coloured cloud is rendered)")
     orb_features: int = Field(1500, gt=0)
     orb_ratio: float = Field(0.8, gt=0, le=1)
     image_min_inliers: int = Field(12, ge=3)

@@ -7,6 +7,11 @@ stage runs FPFH + FGR first (then the ORB image stage and FGR with derived seeds
 candidate reaches ``init_accept_score``); on a flat target the image stage first and FGR only
 when it finds nothing. Each candidate is refined at the coarsest level and scored
 (:mod:`~mmpa_bt.registration.refine`); the best score wins, on a flat target the image's.
+
+The image stage reads the source's RGB-D frame, or, for a coloured source cloud, its rendering
+(:func:`~mmpa_bt.registration.cloud_image.render_cloud`, made once, on first use) with the
+intrinsics of the reference's image, so that a cloud and a frame of one capture go through the
+same stages.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from mmpa_bt.registration.candidate import FGR, IMAGE, INIT, Candidate, Method, Scored
+from mmpa_bt.registration.cloud_image import render_cloud
 from mmpa_bt.registration.config import RegistrationConfig
 from mmpa_bt.registration.fgr import SourceFeatures, fgr_stage
 from mmpa_bt.registration.image import image_stage
@@ -31,19 +37,33 @@ __all__ = ["GlobalMethods", "init_stage", "needs_global", "global_order", "globa
 class GlobalMethods:
     """Runs the global methods of one registration call and keeps their notes.
 
-    ``source`` is the input as given (the image stage needs its RGB-D frame), ``src`` its
-    preprocessed form. ``image_ok``: both sides have images and ``cfg.image_features`` is set.
-    ``notes`` (``"fgr#1: ok"``, ...) go into the failure text; ``tried`` are the runs made."""
+    ``source`` is the input as given (the image stage reads its RGB-D frame), ``src`` its
+    preprocessed form (a coloured source cloud is rendered from it). ``image_ok``:
+    ``cfg.image_features`` is set, the reference has image features and the source is an RGB-D
+    frame or a coloured cloud. ``notes`` (``"fgr#1: ok"``, ...) go into the failure text;
+    ``tried`` are the runs made."""
 
     def __init__(self, source: Any, src: Source, ref: PreparedReference, cfg: RegistrationConfig,
                  planar: bool) -> None:
         self.source, self.src, self.ref, self.cfg = source, src, ref, cfg
-        self.image_ok = cfg.image_features and isinstance(source, RGBDFrame) and ref.image is not None
+        has_image = isinstance(source, RGBDFrame) or src.cloud.colors is not None
+        self.image_ok = bool(cfg.image_features and ref.image is not None and has_image)
         self.notes: list[str] = []
         self.tried: set[Candidate] = set()
         self._fgr_source = SourceFeatures()     # the source's FPFH, computed once for every FGR seed
+        self._view: RGBDFrame | None = None     # the source's image (rendered once for a cloud)
         if planar and not self.image_ok:
-            self.notes.append("image: unavailable (needs RGB-D frames on both sides)")
+            self.notes.append("image: unavailable (needs an RGB-D frame or a coloured cloud on both sides)")
+
+    def source_view(self) -> RGBDFrame | None:
+        """The source's RGB-D frame, or its coloured cloud rendered with the intrinsics of the
+        reference's image (once); None when the cloud renders to no image."""
+        if isinstance(self.source, RGBDFrame):
+            return self.source
+        if self._view is None:
+            K = self.ref.image.intrinsics if self.ref.image is not None else None
+            self._view = render_cloud(self.src.cloud.points, self.src.cloud.colors, K)
+        return self._view
 
     def run(self, candidate: Candidate) -> np.ndarray | None:
         """The raw estimate of ``candidate``'s method (FGR with its seed, or the image stage), or None."""
@@ -51,7 +71,11 @@ class GlobalMethods:
         if candidate.method is Method.FGR:
             T, note = fgr_stage(self.src.cloud.points, ref, cfg, candidate.seed(cfg.seed), self._fgr_source)
         elif candidate.method is Method.IMAGE:
-            T, note = image_stage(self.source, ref.image, cfg, cfg.image_inlier_factor * ref.voxel_m)
+            view = self.source_view()
+            if view is None:
+                T, note = None, f"source cloud renders to no image ({len(self.src.cloud)} points)"
+            else:
+                T, note = image_stage(view, ref.image, cfg, cfg.image_inlier_factor * ref.voxel_m)
         else:
             raise ValueError(f"{candidate.name} is not a global method")
         self.notes.append(f"{candidate.name}: {note}")

@@ -6,6 +6,9 @@ detects ORB keypoints in the colour image of each RGB-D frame, keeps those with 
 reading, lifts them to 3D in the camera frame (x right, y down, z forward, metres),
 matches descriptors (Hamming, Lowe ratio test, mutual best) and estimates the rigid
 ``T_target_source`` with seeded RANSAC over 3-point Kabsch fits, refined on the inliers.
+A coloured cloud has no image of its own: :mod:`mmpa_bt.registration.cloud_image` renders one
+(a virtual pinhole RGB-D frame at the cloud's origin), and features keep the intrinsics of the
+image they were found in, so that a source cloud is rendered at the scale of its reference.
 
 OpenCV (``cv2``) is imported lazily.
 """
@@ -17,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mmpa_bt.registration.config import RegistrationConfig
-from mmpa_bt.rgbd import RGBDFrame
+from mmpa_bt.rgbd import Intrinsics, RGBDFrame
 
 __all__ = ["ImageFeatures", "ImageMatch", "extract_image_features", "estimate_from_images", "kabsch",
            "image_stage"]
@@ -26,22 +29,35 @@ __all__ = ["ImageFeatures", "ImageMatch", "extract_image_features", "estimate_fr
 @dataclass
 class ImageFeatures:
     """ORB keypoints with depth: pixel ``uv`` (N, 2), 3D ``points`` (N, 3, camera frame, m),
-    binary ``descriptors`` (N, 32) uint8."""
+    binary ``descriptors`` (N, 32) uint8; ``intrinsics`` of the image they were found in (None when
+    unknown) and whether that image was ``rendered`` from a cloud (:mod:`.cloud_image`)."""
 
     uv: np.ndarray
     points: np.ndarray
     descriptors: np.ndarray
+    intrinsics: Intrinsics | None = None
+    rendered: bool = False
 
     def __len__(self) -> int:
         return len(self.points)
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        return {"uv": self.uv, "points": self.points, "descriptors": self.descriptors}
+        out = {"uv": self.uv, "points": self.points, "descriptors": self.descriptors,
+               "rendered": np.array([self.rendered], dtype=bool)}
+        if self.intrinsics is not None:
+            K = self.intrinsics
+            out["intrinsics"] = np.array([K.fx, K.fy, K.cx, K.cy, K.width, K.height], dtype=np.float64)
+        return out
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray]) -> ImageFeatures:
+        K = None
+        if "intrinsics" in arrays:
+            fx, fy, cx, cy, w, h = np.asarray(arrays["intrinsics"], dtype=np.float64).tolist()
+            K = Intrinsics(fx=fx, fy=fy, cx=cx, cy=cy, width=int(w), height=int(h))
+        rendered = bool(np.asarray(arrays["rendered"]).ravel()[0]) if "rendered" in arrays else False
         return cls(uv=np.asarray(arrays["uv"], dtype=np.float32), points=np.asarray(arrays["points"], dtype=np.float64),
-                   descriptors=np.asarray(arrays["descriptors"], dtype=np.uint8))
+                   descriptors=np.asarray(arrays["descriptors"], dtype=np.uint8), intrinsics=K, rendered=rendered)
 
 
 @dataclass
@@ -55,8 +71,12 @@ class ImageMatch:
 
 
 def extract_image_features(frame: RGBDFrame, cfg: RegistrationConfig) -> ImageFeatures:
-    """ORB keypoints of ``frame.color`` with a valid depth (median of the 3x3 neighbourhood)."""
+    """ORB keypoints of ``frame.color`` with a valid depth (median of the 3x3 neighbourhood); a frame
+    with ``meta["rendered"]`` (:func:`~mmpa_bt.registration.cloud_image.render_cloud`) marks them rendered."""
     import cv2
+
+    K = frame.intrinsics
+    rendered = bool(frame.meta.get("rendered", False))
 
     grey = cv2.cvtColor(np.ascontiguousarray(frame.color), cv2.COLOR_RGB2GRAY)
     orb = cv2.ORB_create(nfeatures=int(cfg.orb_features), scaleFactor=1.2, nlevels=8, edgeThreshold=15,
@@ -65,7 +85,7 @@ def extract_image_features(frame: RGBDFrame, cfg: RegistrationConfig) -> ImageFe
     kps, desc = orb.detectAndCompute(grey, valid_mask)
     if desc is None or len(kps) == 0:
         return ImageFeatures(uv=np.zeros((0, 2), np.float32), points=np.zeros((0, 3)),
-                             descriptors=np.zeros((0, 32), np.uint8))
+                             descriptors=np.zeros((0, 32), np.uint8), intrinsics=K, rendered=rendered)
     uv = np.array([kp.pt for kp in kps], dtype=np.float32)
     H, W = frame.depth.shape
     ui = np.clip(np.rint(uv[:, 0]).astype(int), 1, W - 2)
@@ -81,11 +101,11 @@ def extract_image_features(frame: RGBDFrame, cfg: RegistrationConfig) -> ImageFe
             z = np.nanmedian(patches, axis=1)
             spread = np.nanmax(patches, axis=1) - np.nanmin(patches, axis=1)
     ok = np.isfinite(z) & (spread < 0.05 * np.nan_to_num(z, nan=1.0) + 0.01)   # not on a depth edge
-    K = frame.intrinsics
     x = (uv[:, 0] - K.cx) / K.fx * z
     y = (uv[:, 1] - K.cy) / K.fy * z
     pts = np.stack([x, y, z], axis=1)
-    return ImageFeatures(uv=uv[ok], points=pts[ok], descriptors=np.asarray(desc)[ok])
+    return ImageFeatures(uv=uv[ok], points=pts[ok], descriptors=np.asarray(desc)[ok], intrinsics=K,
+                         rendered=rendered)
 
 
 def kabsch(P: np.ndarray, Q: np.ndarray) -> np.ndarray:

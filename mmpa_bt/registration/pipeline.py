@@ -21,7 +21,8 @@ Pipeline (seconds per stage in ``RegistrationResult.stages``; the modules named 
    global stage is skipped.
 4. ``global`` (:mod:`.global_stage`, :mod:`.fgr`, :mod:`.image`): FPFH + FGR (geometric); the
    image stage (ORB keypoints lifted to 3D, RANSAC) when the target is flat (geometrically
-   unreliable) or FGR scores low, and both frames have images. Each candidate
+   unreliable) or FGR scores low, and both inputs have an image: an RGB-D frame, or a coloured cloud
+   rendered from its origin (:mod:`.cloud_image`). Each candidate
    (:mod:`.candidate`) is refined at the coarsest level and scored; the best wins.
 5. ``icp`` (:mod:`.refine`, :mod:`.corroborate`): the remaining levels of coloured
    point-to-plane ICP (:mod:`.icp`: Gauss-Newton, early exit). When the result overlaps the

@@ -3,9 +3,12 @@
 A :class:`PreparedReference` is the taught cloud (target, camera 0 frame) prepared for
 :func:`~mmpa_bt.registration.pipeline.register`: one :class:`Level` per ICP voxel size (points,
 normals oriented toward the camera centre, grey intensity and its tangent-plane gradient
-(Park et al. 2017), a scipy ``cKDTree``), FPFH features at the global voxel, and, when the
-reference RGB-D frame is known, its ORB keypoints lifted to 3D (:mod:`mmpa_bt.registration.image`).
-It is built once (at bundle load or teach time) and reused by every IPE iteration.
+(Park et al. 2017), a scipy ``cKDTree``), FPFH features at the global voxel, and the ORB
+keypoints lifted to 3D (:mod:`mmpa_bt.registration.image`) of the reference RGB-D frame, or,
+when only a coloured cloud is given, of its rendering from the cloud's origin
+(:mod:`mmpa_bt.registration.cloud_image`; the features keep the virtual intrinsics, so a source
+cloud is rendered the same way). It is built once (at bundle load or teach time) and reused by
+every IPE iteration.
 
 Voxel sizes are derived from the data when not given (:func:`derive_voxel_m`): the finest
 voxel grows with the median depth and is never finer than twice the point spacing, so a
@@ -25,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from mmpa_bt.registration.cloud_image import render_cloud
 from mmpa_bt.registration.config import RegistrationConfig
 from mmpa_bt.registration.image import ImageFeatures, extract_image_features
 from mmpa_bt.rgbd import RGBDFrame, frame_points
@@ -33,8 +37,9 @@ __all__ = ["Level", "PreparedReference", "CleanCloud", "as_points", "clean_cloud
            "level_from_points", "fpfh_of", "geometric_planarity", "prepare_reference", "config_fingerprint",
            "PREPARE_VERSION"]
 
-#: bump when the prepared content changes meaning (invalidates on-disk caches)
-PREPARE_VERSION = 1
+#: bump when the prepared content changes meaning (invalidates on-disk caches);
+#: 2: image features of a coloured cloud (rendered) and the intrinsics of the features' image
+PREPARE_VERSION = 2
 
 
 @dataclass
@@ -83,7 +88,8 @@ class PreparedReference:
 
     ``levels`` coarse to fine (voxel sizes ``voxel_m * f`` for ``f`` in the config's
     ``level_factors``); ``global_level`` (voxel ``voxel_m * global_voxel_factor``) with its
-    FPFH ``fpfh`` (33 x N); ``image`` the ORB features of the reference frame or None;
+    FPFH ``fpfh`` (33 x N); ``image`` the ORB features of the reference frame (or of the
+    rendered coloured cloud, ``image.rendered``; ``image.intrinsics`` its camera) or None;
     ``planarity`` the smallest normalised eigenvalue of its geometric information (0 for
     a plane). ``fingerprint`` identifies the configuration it was prepared with.
     """
@@ -337,8 +343,10 @@ def prepare_reference(reference: Any, config: RegistrationConfig | None = None,
     """Prepare the taught reference (target) once.
 
     ``reference``: an :class:`~mmpa_bt.rgbd.RGBDFrame` or an Open3D cloud in the camera 0
-    frame. ``frame``: the reference RGB-D frame when ``reference`` is a cloud (enables the
-    image-feature global stage). Raises ``ValueError`` when the reference has too few
+    frame. ``frame``: the reference RGB-D frame when ``reference`` is a cloud (its image gives
+    the image features); without it a coloured cloud is rendered from its origin
+    (:func:`~mmpa_bt.registration.cloud_image.render_cloud`) and the features are the render's;
+    a colourless one has none. Raises ``ValueError`` when the reference has too few
     usable points (a reference that cannot be registered against is a bad bundle).
     """
     cfg = config if config is not None else RegistrationConfig()
@@ -349,6 +357,7 @@ def prepare_reference(reference: Any, config: RegistrationConfig | None = None,
     cloud = clean_cloud(pts, cols, cfg.max_depth_m)
     if len(cloud) < cfg.min_points:
         raise ValueError(f"reference has {len(cloud)} usable points (< min_points {cfg.min_points})")
+    image_colors = cloud.colors                 # the image stage sees colour also when ICP does not
     if not cfg.colored:
         cloud.colors = None
     voxel, median_z = derive_voxel_m(cloud.points, cfg)
@@ -357,8 +366,9 @@ def prepare_reference(reference: Any, config: RegistrationConfig | None = None,
     g = level_from_points(cloud.points, None, voxel * cfg.global_voxel_factor, cfg, normals=True, gradients=False)
     fpfh = fpfh_of(g, cfg) if len(g) >= 3 else np.zeros((33, 0))
     image = None
-    if frame is not None and cfg.image_features:
-        image = extract_image_features(frame, cfg)
+    if cfg.image_features:
+        view = frame if frame is not None else render_cloud(cloud.points, image_colors)
+        image = extract_image_features(view, cfg) if view is not None else None
     for lv in levels:
         _ = lv.tree
     return PreparedReference(voxel_m=voxel, median_depth_m=median_z, levels=levels, global_level=g, fpfh=fpfh,

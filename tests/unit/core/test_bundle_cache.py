@@ -63,7 +63,7 @@ def test_bundle_without_frame_still_loads(tmp_path: Path) -> None:
     loaded = load_bundle(d)
     assert loaded.reference_frame is None
     prep = prepared_reference_for(loaded)
-    assert prep.image is None                      # no frame: the image stage is unavailable
+    assert prep.image is not None and prep.image.rendered   # no frame: features of the cloud's rendering
 
 
 def test_prepared_reference_is_cached_and_reused(bundle_dir: Path, monkeypatch) -> None:

@@ -182,12 +182,15 @@ def test_printed_plane_registers_from_its_image():
 
 
 def test_printed_plane_without_its_image_is_degenerate_or_failed():
-    """Clouds only (no image stage) of the printed plane: coloured ICP cannot be verified in the
-    plane, so the result is flagged degenerate (never a confident, possibly wrong success)."""
+    """Clouds with the image stage switched off (a coloured cloud is otherwise rendered, see
+    test_registration_cloud_image.py) of the printed plane: coloured ICP cannot be verified in
+    the plane, so the result is flagged degenerate (never a confident, possibly wrong success)."""
     rng = np.random.default_rng(6)
+    no_image = CFG.model_copy(update={"image_features": False})
     for _ in range(3):
         source, target, _ = board_pair("printed", rng)
-        result = register(cloud_of(source, True), cloud_of(target, True), init_T_target_source=np.eye(4), config=CFG)
+        result = register(cloud_of(source, True), cloud_of(target, True), init_T_target_source=np.eye(4),
+                          config=no_image)
         assert result.degenerate and not result.converged
         assert "image stage unavailable" in result.failure
 
