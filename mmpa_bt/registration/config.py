@@ -146,6 +146,13 @@ class RegistrationConfig(BaseModel):
     uncertainty_scale_t: float = Field(1.5, gt=0, description="see uncertainty_floor_t_m")
     uncertainty_floor_R: float = Field(0.02, ge=0, description="the same for rotation (E_R)")
     uncertainty_scale_R: float = Field(1.5, gt=0, description="see uncertainty_floor_R")
+    cross_check_min_deg: float = Field(
+        2.0, ge=0, description="an estimate that is more than a small correction of the given guess (this "
+                               "rotation, or cross_check_min_m) is re-estimated by the image stage too, refined "
+                               "through the levels, and their disagreement counts in the bound: on real "
+                               "scenes a far wall and a near object let FGR + ICP settle 5-10 cm off with a high "
+                               "fitness (fr3/teddy at 5-10 deg) where the image estimate stays right")
+    cross_check_min_m: float = Field(0.02, ge=0, description="see cross_check_min_deg")
     max_error_t_m: float = Field(
         0.04, gt=0, description="a predicted translation bound (E_t of T_target_source, m) above this -> "
                                 "failed ('uncertain'): 20 % under the 5 cm that counts as a wrong estimate")

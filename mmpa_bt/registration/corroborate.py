@@ -19,11 +19,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from mmpa_bt.registration.candidate import FGR, IMAGE, Candidate, Method, Refined, Scored
+from mmpa_bt.registration.config import RegistrationConfig
 from mmpa_bt.registration.global_stage import GlobalMethods
 from mmpa_bt.registration.measure import Measurer
 from mmpa_bt.registration.refine import coarse_refine, refine_levels
 
-__all__ = ["rms_displacement", "corroborated", "Corroboration", "corroborate"]
+__all__ = ["rms_displacement", "corroborated", "Corroboration", "corroborate", "small_correction", "cross_check"]
 
 
 def rms_displacement(T_a: np.ndarray, T_b: np.ndarray, points: np.ndarray) -> float:
@@ -72,7 +73,8 @@ def corroborate(first: Candidate, first_refined: Refined, candidates: dict[Candi
                 or (candidate == IMAGE and not methods.image_ok)):
             continue
         T_g = methods.run(candidate)
-        if T_g is not None and (got := coarse_refine(T_g, src, ref, cfg)) is not None:
+        if T_g is not None and (got := coarse_refine(T_g, src, ref, cfg,
+                                                      refine=candidate.method is not Method.IMAGE)) is not None:
             candidates[candidate] = got
     refined = {first: first_refined}
     tolerance_m = cfg.agree_distance_factor * ref.fine.voxel_m
@@ -106,3 +108,32 @@ def corroborate(first: Candidate, first_refined: Refined, candidates: dict[Candi
         refine_once(candidate)
         chosen, groups = corroborated(refined, points, tolerance_m, measurer.overlap)
     return Corroboration(chosen, groups, refined)
+
+
+def small_correction(T_guess: np.ndarray | None, T: np.ndarray, cfg: RegistrationConfig) -> bool:
+    """``T`` moved the given guess by less than ``cross_check_min_deg`` and ``cross_check_min_m``
+    (IPE's later iterations: ICP from the guess stays in its basin); False without a guess."""
+    if T_guess is None:
+        return False
+    D = np.linalg.inv(T_guess) @ T
+    angle = np.degrees(np.arccos(np.clip((np.trace(D[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
+    return bool(angle < cfg.cross_check_min_deg and np.linalg.norm(D[:3, 3]) < cfg.cross_check_min_m)
+
+
+def cross_check(candidates: dict[Candidate, Scored], methods: GlobalMethods, planar: bool) -> np.ndarray | None:
+    """The image stage's estimate (run now unless run already), refined through the levels, or
+    None when it finds none or ICP fails: a second, independent estimate of the pose.
+
+    Scored as is (it is finer than the coarsest level) and added to ``candidates``."""
+    src, ref, cfg = methods.src, methods.ref, methods.cfg
+    if IMAGE not in candidates:
+        if IMAGE in methods.tried:
+            return None
+        T_img = methods.run(IMAGE)
+        if T_img is None or (got := coarse_refine(T_img, src, ref, cfg, refine=False)) is None:
+            return None
+        candidates[IMAGE] = got
+    try:
+        return refine_levels(candidates[IMAGE].T, src, ref, cfg, planar=planar, flat_from_image=planar).T
+    except RuntimeError:
+        return None

@@ -124,8 +124,9 @@ def global_stage(methods: GlobalMethods, candidates: dict[Candidate, Scored], pl
         T_g = methods.run(candidate)
         if T_g is None:
             continue
-        # on a flat target coarse ICP slides in the plane: the image estimate is kept as is
-        got = coarse_refine(T_g, src, ref, cfg, refine=not (planar and candidate.method is Method.IMAGE))
+        # the image estimate is finer than the coarsest level: it is scored as is (coarse ICP slides a
+        # flat target in its plane, and on real scenes its coloured term drags a right estimate away)
+        got = coarse_refine(T_g, src, ref, cfg, refine=candidate.method is not Method.IMAGE)
         if got is not None:
             candidates[candidate] = got
 

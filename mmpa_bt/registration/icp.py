@@ -112,7 +112,7 @@ class IcpOutcome:
 
 def icp(src: Level, tgt: Level, T_init: np.ndarray, max_distance_m: float, max_iterations: int, colored: bool,
         lambda_geometric: float, tolerance: float, min_correspondences: int = 6,
-        weak_eigenvalue: float | None = None) -> IcpOutcome:
+        weak_eigenvalue: float | None = None, depth_noise_per_m2: float = 0.0) -> IcpOutcome:
     """Gauss-Newton coloured (or point-to-plane) ICP of ``src`` onto ``tgt`` from ``T_init``.
 
     The update is solved in normalised coordinates (about the matched points' centroid,
@@ -121,7 +121,10 @@ def icp(src: Level, tgt: Level, T_init: np.ndarray, max_distance_m: float, max_i
     (degeneracy-aware ICP: a flat scene keeps its in-plane pose from the initial estimate).
     Stops when an update moves less than ``tolerance`` (rad and m) or after
     ``max_iterations``. Raises ``RuntimeError`` when fewer than ``min_correspondences``
-    pairs are found (the caller turns it into a status)."""
+    pairs are found (the caller turns it into a status). ``depth_noise_per_m2``: each pair is
+    weighted by ``v^2 / (v^2 + sigma(z)^2)``, ``v`` the target level's voxel and
+    ``sigma(z) = depth_noise_per_m2 * z^2`` the depth noise at the target point's depth (m): far,
+    noisy points (a wall metres behind the scene) pull less than near ones (0: unweighted)."""
     T = np.array(T_init, dtype=float)
     lam = float(lambda_geometric) if colored else 1.0
     wg, wc = np.sqrt(lam), np.sqrt(max(1.0 - lam, 0.0))
@@ -135,11 +138,15 @@ def icp(src: Level, tgt: Level, T_init: np.ndarray, max_distance_m: float, max_i
         if n_corr < min_correspondences:
             raise RuntimeError(f"only {n_corr} correspondences within {max_distance_m * 1000:.1f} mm")
         Jg, rg, Jc, rc = _jacobians(c, src, tgt, colored)
-        J = wg * Jg
-        r = wg * rg
+        sw = 1.0
+        if depth_noise_per_m2 > 0:
+            sigma = depth_noise_per_m2 * np.square(tgt.points[c.tgt_index, 2])
+            sw = np.sqrt(tgt.voxel_m ** 2 / (tgt.voxel_m ** 2 + sigma * sigma))[:, None]
+        J = wg * sw * Jg
+        r = wg * sw[:, 0] * rg if depth_noise_per_m2 > 0 else wg * rg
         if Jc is not None:
-            J = np.vstack([J, wc * Jc])
-            r = np.concatenate([r, wc * rc])
+            J = np.vstack([J, wc * sw * Jc])
+            r = np.concatenate([r, wc * (sw[:, 0] * rc if depth_noise_per_m2 > 0 else rc)])
         A = J.T @ J
         b = J.T @ r
         # normalised twist (omega * L, t + omega x c): S maps it to the plain one

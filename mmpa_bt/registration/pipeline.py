@@ -55,7 +55,7 @@ import numpy as np
 
 from mmpa_bt.registration.candidate import INIT, Candidate, Method, Scored
 from mmpa_bt.registration.config import RegistrationConfig, config_or_default
-from mmpa_bt.registration.corroborate import corroborate
+from mmpa_bt.registration.corroborate import corroborate, cross_check, small_correction
 from mmpa_bt.registration.global_stage import (
     GlobalMethods,
     first_choice,
@@ -180,7 +180,13 @@ def _register(run: _Run, source: Any, target: Any, T_init: np.ndarray | None,
     run.fields["used_global"] = chosen.method is not Method.INIT
     run.fields["global_method"] = None if chosen.method is Method.INIT else chosen.method.value
 
+    cross = None
+    if (methods.image_ok and chosen.method is not Method.IMAGE and "image" not in run.fields.get("corroborated_by", [])
+            and not small_correction(T_init, refined.T, cfg)):
+        with run.stage("verdict"):
+            T_image = cross_check(candidates, methods, planar)
+        cross = None if T_image is None else ("image", T_image)
     with run.stage("verdict"):
         judged = verdict(refined.T, chosen.method, src, ref, cfg, measurer, planar=planar,
-                         image_ok=methods.image_ok)
+                         image_ok=methods.image_ok, cross=cross)
     return run.result(refined.T, judged.failure, information=refined.information, **judged.result_fields())

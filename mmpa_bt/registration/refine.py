@@ -32,7 +32,7 @@ def coarse_refine(T0: np.ndarray, src: Source, ref: PreparedReference, cfg: Regi
     coarse = ref.levels[0]
     try:
         out = icp(src.levels[0], coarse, T0, cfg.icp_distance(coarse.voxel_m), cfg.level_iterations[0],
-                  src.colored, cfg.lambda_geometric, cfg.coarse_tolerance)
+                  src.colored, cfg.lambda_geometric, cfg.coarse_tolerance, depth_noise_per_m2=cfg.depth_noise_per_m2)
     except RuntimeError:
         return None
     return Scored(out.T, score(src, ref, cfg, out.T))
@@ -56,7 +56,8 @@ def refine_levels(T0: np.ndarray, src: Source, ref: PreparedReference, cfg: Regi
         try:
             out = icp(src.levels[i], lv, T, cfg.icp_distance(lv.voxel_m), cfg.level_iterations[i], use_color,
                       cfg.lambda_geometric, cfg.icp_tolerance if last else cfg.coarse_tolerance,
-                      weak_eigenvalue=cfg.flat_refine_eigenvalue if flat_from_image else None)
+                      weak_eigenvalue=cfg.flat_refine_eigenvalue if flat_from_image else None,
+                      depth_noise_per_m2=cfg.depth_noise_per_m2)
         except RuntimeError as exc:
             raise RuntimeError(f"at voxel {lv.voxel_m * 1000:.1f} mm: {plain_message(exc)}") from None
         T, information = out.T, out.information

@@ -27,7 +27,9 @@ class PoseUncertainty:
     ``||I - R_gt R^T||_F``, about sqrt(2) x the angle in radians).
     ``sigma_*``: from the finest level's Gauss-Newton information and its residuals (the local
     precision); ``disagreement_*``: between the geometric estimate and a coloured re-estimate
-    from it (two independent cues that a right pose satisfies both; 0 when colourless);
+    from it (two independent cues that a right pose satisfies both; 0 when colourless), or,
+    when larger, ``method_disagreement_*``: between the estimate and the refined estimate of an
+    independent method (``cross_checked_by``, e.g. ``"image"``; 0 when none was run);
     ``raw_*`` = sqrt(sigma^2 + disagreement^2); ``bound_*`` = ``uncertainty_floor_*`` +
     ``uncertainty_scale_*`` x raw: the predicted 95 % bound, calibrated on real sequences (see
     the config fields)."""
@@ -40,6 +42,9 @@ class PoseUncertainty:
     raw_R: float
     bound_t_m: float
     bound_R: float
+    method_disagreement_t_m: float = 0.0
+    method_disagreement_R: float = 0.0
+    cross_checked_by: str | None = None
 
 
 @dataclass

@@ -12,7 +12,9 @@ Two parts, combined as ``raw = sqrt(sigma^2 + disagreement^2)`` and made a 95 % 
   level did not use: colour (coloured ICP, Park et al. 2017) when it ended geometric, geometry
   (along the directions it constrains) when it ended coloured. A right pose satisfies both, so
   they stay together; a pose that fits one cue in the wrong place (a partial view slid along
-  the scene, a near-miss of a repeated structure) is pulled away by the other.
+  the scene, a near-miss of a repeated structure) is pulled away by the other. When the
+  pipeline also refined an independent method's estimate (the image stage beside FGR), their
+  distance counts too (the larger of the two).
 
 Errors are stated as the paper's metrics of ``T_target_source``: translation E_t (metres, the
 source camera origin in the target frame, so rotation uncertainty counts with its lever arm)
@@ -87,16 +89,20 @@ def _re_estimate(src: Source, ref: PreparedReference, cfg: RegistrationConfig, T
 
 
 def pose_uncertainty(src: Source, ref: PreparedReference, cfg: RegistrationConfig, T: np.ndarray,
-                     final_colored: bool) -> PoseUncertainty:
+                     final_colored: bool, cross: tuple[str, np.ndarray] | None = None) -> PoseUncertainty:
     """The predicted error bound of the estimate ``T`` (``T_target_source``).
 
-    ``final_colored``: the finest ICP level that produced ``T`` used the colour term."""
+    ``final_colored``: the finest ICP level that produced ``T`` used the colour term; ``cross``:
+    (method name, its refined estimate) of an independent method, when one was run."""
     sigma_t, sigma_R = precision(src, ref, cfg, T)
     other = _re_estimate(src, ref, cfg, T, final_colored)
     d_t, d_R = (0.0, 0.0) if other is None else (_E_t(T, other), _E_R(T, other))
-    raw_t = float(np.hypot(sigma_t, d_t))
-    raw_R = float(np.hypot(sigma_R, d_R))
+    m_t, m_R = (0.0, 0.0) if cross is None else (_E_t(T, cross[1]), _E_R(T, cross[1]))
+    raw_t = float(np.hypot(sigma_t, max(d_t, m_t)))
+    raw_R = float(np.hypot(sigma_R, max(d_R, m_R)))
     return PoseUncertainty(sigma_t_m=sigma_t, sigma_R=sigma_R, disagreement_t_m=d_t, disagreement_R=d_R,
+                           method_disagreement_t_m=m_t, method_disagreement_R=m_R,
+                           cross_checked_by=None if cross is None else cross[0],
                            raw_t_m=raw_t, raw_R=raw_R,
                            bound_t_m=cfg.uncertainty_floor_t_m + cfg.uncertainty_scale_t * raw_t,
                            bound_R=cfg.uncertainty_floor_R + cfg.uncertainty_scale_R * raw_R)

@@ -82,10 +82,12 @@ def judge(m: Measurement, cfg: RegistrationConfig, *, planar: bool, coarse_fitne
 
 
 def verdict(T: np.ndarray, method: Method, src: Source, ref: PreparedReference, cfg: RegistrationConfig,
-            measurer: Measurer, *, planar: bool, image_ok: bool) -> Verdict:
+            measurer: Measurer, *, planar: bool, image_ok: bool,
+            cross: tuple[str, np.ndarray] | None = None) -> Verdict:
     """Judge the final estimate ``T`` reached from ``method`` (see the module docstring).
 
-    ``planar``: the target is flat; ``image_ok``: the image stage was available."""
+    ``planar``: the target is flat; ``image_ok``: the image stage was available; ``cross``: an
+    independent method's refined estimate (see :func:`~.uncertainty.pose_uncertainty`)."""
     colored = src.colored
     coarse = ref.levels[0]
     coarse_fitness = evaluate(src.levels[0], coarse, T, cfg.icp_distance(coarse.voxel_m))[0]
@@ -113,7 +115,7 @@ def verdict(T: np.ndarray, method: Method, src: Source, ref: PreparedReference, 
                        m, colored, cons.eigenvalues, degenerate=True, weak_directions=cons.weak_directions)
     # the finest level ended coloured (see refine.refine_levels): the other cue is geometry
     final_colored = colored and not (planar and method is Method.IMAGE) and (planar or cfg.fine_colored)
-    u = pose_uncertainty(src, ref, cfg, T, final_colored)
+    u = pose_uncertainty(src, ref, cfg, T, final_colored, cross)
     return Verdict(uncertain(u, cfg), m, colored, cons.eigenvalues, uncertainty=u)
 
 
@@ -124,4 +126,7 @@ def uncertain(u: PoseUncertainty, cfg: RegistrationConfig) -> str | None:
     return (f"uncertain: predicted error bound {u.bound_t_m * 1000:.1f} mm / E_R {u.bound_R:.3f} exceeds "
             f"max_error_t_m {cfg.max_error_t_m * 1000:.0f} mm / max_error_R {cfg.max_error_R:.2f} "
             f"(precision {u.sigma_t_m * 1000:.1f} mm / {u.sigma_R:.4f}; geometry and colour disagree by "
-            f"{u.disagreement_t_m * 1000:.1f} mm / {u.disagreement_R:.4f})")
+            f"{u.disagreement_t_m * 1000:.1f} mm / {u.disagreement_R:.4f}"
+            + ("" if u.cross_checked_by is None else
+               f"; the {u.cross_checked_by} estimate is {u.method_disagreement_t_m * 1000:.1f} mm / "
+               f"{u.method_disagreement_R:.4f} away") + ")")
