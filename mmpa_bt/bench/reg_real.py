@@ -263,7 +263,8 @@ def calibration(by_sequence: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
         every = [p for ps in pts.values() for p in ps]
         pooled = _fit(every, axis)
         train = _fit([p for s, ps in pts.items() if s != "fr1_plant" for p in ps], axis)
-        out["pooled"] |= {f"n_{axis}": len(every), f"fit_{axis}": pooled, f"fit_without_plant_{axis}": train,
+        out["pooled"] |= {f"n_{axis}": len(every), f"fit_{axis}": None if pooled is None else list(pooled),
+                          f"fit_without_plant_{axis}": None if train is None else list(train),
                           f"within_bound_{axis}": _within(every, None)}
     return out
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from mmpa_bt.bench.reg_real import AGREE_R, AGREE_T, CAL_QUANTILE, METHODS, SUCCESS_R, SUCCESS_T, WRONG_R, WRONG_T
+from mmpa_bt.bench.reg_real import AGREE_R, AGREE_T, METHODS, SUCCESS_R, SUCCESS_T, WRONG_R, WRONG_T
 
 __all__ = ["real_tables", "plot_calibration"]
 
@@ -99,8 +99,8 @@ def real_tables(real: dict[str, Any]) -> str:
                   f"(frame), {_f(sp['prepare_cloud_s'], 1, 3)} (cloud) over {sp['targets']} targets.",
                   f"Verdict agreement (ours vs ours_cloud on converged): {_f(res['verdict_agreement'])}.", ""]
     lines += ["### calibration (held out, leave one sequence out)", "",
-              f"k = {CAL_QUANTILE:g}th percentile of E / raw over the other sequences' `ours` pairs with an estimate "
-              "and a bound whose failure is none or the uncertainty gate's; reported on the held-out sequence.", ""]
+              "Pairs: `ours` with an estimate and a bound whose failure is none or the uncertainty gate's. The "
+              "fit is made on the other sequences and reported on the held-out one.", ""]
     lines += _calibration_table(real["calibration"]) + [""]
     return "\n".join(lines) + "\n"
 

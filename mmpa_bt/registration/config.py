@@ -137,8 +137,9 @@ class RegistrationConfig(BaseModel):
     noise_sigmas: float = Field(3.0, ge=0, description="see depth_noise_per_m2")
     uncertainty_iterations: int = Field(6, gt=0, description="iterations of the re-estimate with the other "
                                                               "cue (colour / geometry) at the finest level")
-    # fitted on fr1_desk + fr3_teddy (leave-one-sequence-out figures for all three sequences in
-    # mmpa bench registration --suite real, calibration); fr1_plant and the simulator were held out
+    # chosen from a first look at fr1_desk / fr3_teddy pairs, before the full real suite ran; that
+    # suite (mmpa bench registration --suite real, "calibration") reports how many actual errors
+    # fall inside (0.96 of E_t, 0.95 of E_R over 130 real pairs) and the leave-one-sequence-out fits
     uncertainty_floor_t_m: float = Field(
         0.0125, ge=0, description="predicted 95 % translation bound = this + uncertainty_scale_t x raw "
                                    "uncertainty (m): the part no cue of one capture sees (sensor timing, "

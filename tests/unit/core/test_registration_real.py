@@ -76,3 +76,24 @@ def test_the_guess_ipe_gives_does_not_change_a_right_answer(sequences):
     assert guessed.global_method is None                 # the guess was accepted: no global stage
     assert E_t(without.T_target_source, guessed.T_target_source) < 0.002
     assert E_t(T_gt, guessed.T_target_source) < 0.007   # measured 3.1 mm
+
+
+def test_a_pose_the_image_stage_contradicts_is_refused(sequences):
+    """fr3/teddy 12 -> 16 (7 deg): FGR + ICP settle 58 mm off with fitness 0.94, while the image
+    stage's estimate, refined, stays 5 mm from the truth: the two methods disagree, so it is
+    refused (before the cross-check it was accepted: a silent error)."""
+    result, T_gt = _register(sequences, "fr3_teddy", 12, 16)
+    assert not result.converged and result.failure.startswith("uncertain")
+    assert result.uncertainty.cross_checked_by == "image"
+    assert result.uncertainty.method_disagreement_t_m > 0.03          # measured 58 mm
+
+
+def test_small_corrections_of_the_guess_skip_the_cross_check():
+    from mmpa_bt.geometry import T_from_xyzrpy
+    from mmpa_bt.registration.corroborate import small_correction
+
+    near = T_from_xyzrpy([0.005, 0.0, 0.0, 0.0, 0.0, 1.0])            # degrees
+    far = T_from_xyzrpy([0.0, 0.0, 0.0, 0.0, 0.0, 3.0])
+    assert small_correction(np.eye(4), near, CFG)
+    assert not small_correction(np.eye(4), far, CFG)
+    assert not small_correction(None, near, CFG)                     # no guess: always cross-checked
