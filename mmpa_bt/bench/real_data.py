@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mmpa_bt.geometry import T_from_xyz_quat, inv_T
+from mmpa_bt.geometry import T_from_xyz_quat, inv_T, make_T, rotation_angle_deg, translation_norm
 from mmpa_bt.rgbd import Intrinsics, RGBDFrame
 
 __all__ = ["DATA_DIR", "SEQUENCES", "MOTION_BINS", "IPE_BINS", "SequenceSpec", "RealFrame", "RealPair",
@@ -108,10 +108,7 @@ def _interpolate_pose(stamps: np.ndarray, poses: np.ndarray, t: float, source: P
     a = 0.0 if t1 == t0 else (t - t0) / (t1 - t0)
     xyz = (1 - a) * poses[k - 1, :3] + a * poses[k, :3]
     rot = Slerp([t0, t1], Rotation.from_quat(poses[k - 1:k + 1, 3:]))([t])[0]
-    T = np.eye(4)
-    T[:3, :3] = rot.as_matrix()
-    T[:3, 3] = xyz
-    return T
+    return make_T(rot.as_matrix(), xyz)
 
 
 def _undistorter(spec: SequenceSpec):  # noqa: ANN202  (a closure over the cv2 maps)
@@ -178,8 +175,7 @@ def load_sequence(name: str, data_dir: Path = DATA_DIR) -> list[RealFrame]:
 
 def motion_of(T: np.ndarray) -> tuple[float, float]:
     """(rotation angle in degrees, translation in metres) of a rigid transform."""
-    c = np.clip((np.trace(T[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
-    return float(np.degrees(np.arccos(c))), float(np.linalg.norm(T[:3, 3]))
+    return rotation_angle_deg(T), translation_norm(T)
 
 
 def motion_bin(angle_deg: float, translation_m: float) -> str | None:

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mmpa_bt.geometry import inv_T, rotation_angle_deg, translation_norm
 from mmpa_bt.registration.candidate import FGR, IMAGE, Candidate, Method, Refined, Scored
 from mmpa_bt.registration.config import RegistrationConfig
 from mmpa_bt.registration.global_stage import GlobalMethods
@@ -115,9 +116,8 @@ def small_correction(T_guess: np.ndarray | None, T: np.ndarray, cfg: Registratio
     (IPE's later iterations: ICP from the guess stays in its basin); False without a guess."""
     if T_guess is None:
         return False
-    D = np.linalg.inv(T_guess) @ T
-    angle = np.degrees(np.arccos(np.clip((np.trace(D[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
-    return bool(angle < cfg.cross_check_min_deg and np.linalg.norm(D[:3, 3]) < cfg.cross_check_min_m)
+    D = inv_T(T_guess) @ T
+    return rotation_angle_deg(D) < cfg.cross_check_min_deg and translation_norm(D) < cfg.cross_check_min_m
 
 
 def cross_check(candidates: dict[Candidate, Scored], methods: GlobalMethods, planar: bool) -> np.ndarray | None:

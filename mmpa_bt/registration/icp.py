@@ -138,15 +138,14 @@ def icp(src: Level, tgt: Level, T_init: np.ndarray, max_distance_m: float, max_i
         if n_corr < min_correspondences:
             raise RuntimeError(f"only {n_corr} correspondences within {max_distance_m * 1000:.1f} mm")
         Jg, rg, Jc, rc = _jacobians(c, src, tgt, colored)
-        sw = 1.0
-        if depth_noise_per_m2 > 0:
-            sigma = depth_noise_per_m2 * np.square(tgt.points[c.tgt_index, 2])
-            sw = np.sqrt(tgt.voxel_m ** 2 / (tgt.voxel_m ** 2 + sigma * sigma))[:, None]
-        J = wg * sw * Jg
-        r = wg * sw[:, 0] * rg if depth_noise_per_m2 > 0 else wg * rg
+        # per-pair weight sqrt(v^2 / (v^2 + sigma(z)^2)); 1 everywhere when depth_noise_per_m2 is 0
+        sigma = depth_noise_per_m2 * np.square(tgt.points[c.tgt_index, 2])
+        sw = np.sqrt(tgt.voxel_m ** 2 / (tgt.voxel_m ** 2 + sigma * sigma))
+        J = (wg * sw)[:, None] * Jg
+        r = wg * sw * rg
         if Jc is not None:
-            J = np.vstack([J, wc * sw * Jc])
-            r = np.concatenate([r, wc * (sw[:, 0] * rc if depth_noise_per_m2 > 0 else rc)])
+            J = np.vstack([J, (wc * sw)[:, None] * Jc])
+            r = np.concatenate([r, wc * sw * rc])
         A = J.T @ J
         b = J.T @ r
         # normalised twist (omega * L, t + omega x c): S maps it to the plain one

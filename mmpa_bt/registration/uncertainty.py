@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mmpa_bt.geometry import E_R, E_t
 from mmpa_bt.registration.config import RegistrationConfig
 from mmpa_bt.registration.icp import correspond, icp
 from mmpa_bt.registration.prepare import PreparedReference
@@ -36,14 +37,6 @@ __all__ = ["pose_uncertainty", "precision"]
 
 def _skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def _E_t(T_a: np.ndarray, T_b: np.ndarray) -> float:
-    return float(np.linalg.norm(T_a[:3, 3] - T_b[:3, 3]))
-
-
-def _E_R(T_a: np.ndarray, T_b: np.ndarray) -> float:
-    return float(np.linalg.norm(np.eye(3) - T_a[:3, :3] @ T_b[:3, :3].T, ord="fro"))
 
 
 def precision(src: Source, ref: PreparedReference, cfg: RegistrationConfig, T: np.ndarray) -> tuple[float, float]:
@@ -96,8 +89,8 @@ def pose_uncertainty(src: Source, ref: PreparedReference, cfg: RegistrationConfi
     (method name, its refined estimate) of an independent method, when one was run."""
     sigma_t, sigma_R = precision(src, ref, cfg, T)
     other = _re_estimate(src, ref, cfg, T, final_colored)
-    d_t, d_R = (0.0, 0.0) if other is None else (_E_t(T, other), _E_R(T, other))
-    m_t, m_R = (0.0, 0.0) if cross is None else (_E_t(T, cross[1]), _E_R(T, cross[1]))
+    d_t, d_R = (0.0, 0.0) if other is None else (E_t(T, other), E_R(T, other))
+    m_t, m_R = (0.0, 0.0) if cross is None else (E_t(T, cross[1]), E_R(T, cross[1]))
     raw_t = float(np.hypot(sigma_t, max(d_t, m_t)))
     raw_R = float(np.hypot(sigma_R, max(d_R, m_R)))
     return PoseUncertainty(sigma_t_m=sigma_t, sigma_R=sigma_R, disagreement_t_m=d_t, disagreement_R=d_R,
