@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed-stamp
 SYSTEM_LIBS := libusb-1.0-0 libgl1 libegl1 libgomp1
 DEMO_OUT ?= out/demo
 
-.PHONY: test test-fast lint demo bootstrap system-deps clean
+.PHONY: test test-fast fuzz lint demo bootstrap system-deps clean
 
 system-deps:
 	@if command -v dpkg >/dev/null 2>&1; then \
@@ -43,6 +43,11 @@ test: lint
 # the unit tests only: no end-to-end runs over zenoh, no benches (pytest marker `slow`)
 test-fast: lint
 	$(VENV)/bin/python -m pytest -q -m "not slow"
+
+# property tests of every input boundary (bus messages, task YAML, bundle files), long:
+# >= 10 000 cases per target (`make test` runs the same tests with 150 cases each)
+fuzz: bootstrap
+	HYPOTHESIS_PROFILE=fuzz $(VENV)/bin/python -m pytest -q -m fuzz --timeout=0 --hypothesis-show-statistics tests
 
 demo: bootstrap
 	$(VENV)/bin/mmpa demo --out $(DEMO_OUT)

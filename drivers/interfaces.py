@@ -8,7 +8,9 @@ frame, ``T_map_mobile`` in the map frame, metres.
 Errors: a request that the driver refuses or cannot carry out raises
 ``DriverError(code, message)`` (``code`` an ``ErrorCode``); a request that gets no reply
 in time raises ``DriverError(ErrorCode.TIMEOUT, ...)``; a driver whose liveliness token is
-gone reports ``is_alive() == False`` and its requests raise ``DriverError(ErrorCode.DRIVER_LOST, ...)``.
+gone reports ``is_alive() == False`` and its requests raise ``DriverError(ErrorCode.DRIVER_LOST, ...)``;
+a request answered by two drivers, or by another than the one the client connected to (an
+impostor), raises ``DriverError(ErrorCode.DRIVER_CONFLICT, ...)`` and its reply is never used.
 
 ``TeachableArmClient`` extends ``ArmClient`` additively (controller IK, linear moves,
 freedrive, path recording) for real arms such as drivers.ur; code that needs only an

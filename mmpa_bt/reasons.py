@@ -9,7 +9,10 @@ the runner does not hold, or lost, the claim on the robot's drivers), and
 ``IPE_REGISTRATION_FAILED`` (the taught scene was not recognised in the capture:
 low fitness, too few points) and ``SENSOR_FAULT`` (the camera returned no usable
 data, e.g. an empty cloud). Both are fatal for the IPE retry: moving again without
-a new estimate would capture the same view.
+a new estimate would capture the same view. ``DRIVER_CONFLICT`` (DESIGN.md §7): more than one
+driver answered a request, or a reply came from another zenoh session than the driver the
+client bound to at connect (an impostor, or a second driver under the same key); the reply is
+never obeyed and, like ``DRIVER_LOST``, nothing is retried.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ class Reason(str, Enum):
     TIMEOUT = "TIMEOUT"
     CANCELLED = "CANCELLED"
     NOT_IN_CONTROL = "NOT_IN_CONTROL"   # another runner controls the robot, or this one lost its claim
+    DRIVER_CONFLICT = "DRIVER_CONFLICT"  # two drivers answer one key, or a reply not from the bound driver
 
 
 class ErrorCode(StrEnum):
@@ -46,6 +50,7 @@ class ErrorCode(StrEnum):
     NOT_SUPPORTED = "NOT_SUPPORTED"    # the served driver does not implement this method
     NOT_IN_CONTROL = "NOT_IN_CONTROL"  # a motion request from a session that does not hold the claim
     OUT_OF_BOUNDS = "OUT_OF_BOUNDS"    # a motion request beyond the bus's bounds (duration, size, goal)
+    DRIVER_CONFLICT = "DRIVER_CONFLICT"  # more than one replier, or a replier other than the bound driver (client side)
     # reason codes that drivers reply with (the same strings as ``Reason``)
     EXECUTION_FAULT = "EXECUTION_FAULT"   # arm: a motion was refused or failed
     NAV_FAILED = "NAV_FAILED"             # base: a navigation was refused or failed

@@ -2,7 +2,7 @@
 
 Key expressions (DESIGN.md §7)
     ``mmpa/<robot>/<driver>/<method>``   request/reply (queryable), driver in :data:`DRIVERS`
-    ``mmpa/<robot>/<driver>/alive``      liveliness token of a served driver
+    ``mmpa/<robot>/<driver>/alive/<zid>``  liveliness token of a served driver, zid its zenoh session id
     ``mmpa/<robot>/runner/<zid>/alive``  liveliness token of the runner whose zenoh session id is zid
     ``mmpa/<robot>/runner/status``       tree status published by the runner
     ``mmpa/<robot>/control/heartbeat``   the claimant's deadman heartbeat (put/subscribe)
@@ -61,6 +61,9 @@ Transport: a success reply is a zenoh reply (``Query.reply``, encoding
 ``application/json``, or ``application/octet-stream`` for camera/capture); an error is a
 zenoh error reply (``Query.reply_err``) carrying the JSON error object above, for JSON and
 binary methods alike. Clients also accept an ``ok: false`` object in a normal reply.
+A request goes to every queryable of its key; a client obeys a reply only when it is the one
+reply and comes from the zenoh session named by the driver's token (``DRIVER_CONFLICT``
+otherwise, :func:`drivers.bus.session.query`).
 
 RGB-D frame binary layout (all little-endian), see :func:`encode_rgbd`::
 
@@ -140,11 +143,35 @@ def extra_key(robot: str, name: str) -> str:
 
 
 def alive_key(robot: str, driver: str) -> str:
-    """Liveliness token of a served driver: ``mmpa/<robot>/<driver>/alive``."""
+    """Prefix of a served driver's liveliness tokens: ``mmpa/<robot>/<driver>/alive``. No token is
+    declared on it: each serving session declares :func:`driver_alive_key` (the prefix and its
+    zenoh id); watch :func:`alive_pattern`."""
     _check_chunk(robot, "robot id")
     if driver not in DRIVERS:
         raise ValueError(f"driver {driver!r}: expected one of {', '.join(DRIVERS)}")
     return f"mmpa/{robot}/{driver}/alive"
+
+
+def driver_alive_key(robot: str, driver: str, session_id: str) -> str:
+    """Liveliness token of ``driver`` served by the zenoh session ``session_id``:
+    ``mmpa/<robot>/<driver>/alive/<session_id>``. A client learns the driver's zenoh id from
+    it (liveliness samples do not carry the declarer's id) and accepts replies from that id only."""
+    return f"{alive_key(robot, driver)}/{_check_chunk(session_id, 'session id')}"
+
+
+def alive_pattern(robot: str, driver: str) -> str:
+    """Every token of ``driver`` of ``robot``, whoever serves it: ``mmpa/<robot>/<driver>/alive/*``."""
+    return f"{alive_key(robot, driver)}/*"
+
+
+def alive_session_id(key_expr: str, robot: str, driver: str) -> str | None:
+    """The zenoh session id in a driver token key (:func:`driver_alive_key`), None when
+    ``key_expr`` is not a token of ``driver`` of ``robot``."""
+    prefix = alive_key(robot, driver) + "/"
+    if not key_expr.startswith(prefix):
+        return None
+    zid = key_expr[len(prefix):]
+    return zid if _CHUNK_RE.match(zid) else None
 
 
 def runner_alive_key(robot: str, session_id: str) -> str:
@@ -279,6 +306,15 @@ def get_str(d: dict[str, Any], name: str) -> str:
     v = _field(d, name)
     if not isinstance(v, str) or not v:
         raise ProtocolError(f"field '{name}': expected a non-empty string, got {v!r}")
+    return v
+
+
+def get_key_chunk(d: dict[str, Any], name: str) -> str:
+    """A string field that must be usable as one chunk of a key expression (a zenoh session id,
+    a robot id): letters, digits, ``_``, ``-``, ``.``."""
+    v = get_str(d, name)
+    if not _CHUNK_RE.match(v):
+        raise ProtocolError(f"field '{name}': {v!r} must use only letters, digits, '_', '-', '.'")
     return v
 
 

@@ -3,8 +3,9 @@
 :func:`serve_drivers` declares, for each driver object given (anything implementing
 ``ArmClient`` / ``CameraClient`` / ``BaseClient`` of :mod:`drivers.interfaces`), one
 queryable per method at ``mmpa/<robot>/<driver>/<method>`` (see :mod:`drivers.bus.messages`
-for the messages), then the driver's liveliness token ``mmpa/<robot>/<driver>/alive``
-(declared last, so a client that sees the token can reach every method). An arm also
+for the messages), then the driver's liveliness token ``mmpa/<robot>/<driver>/alive/<zid>``
+(``zid`` this session's zenoh id, so that a client binds to this server and refuses replies
+from any other; declared last, so a client that sees the token can reach every method). An arm also
 gets the ``TeachableArmClient`` methods (ik, move_linear, set_freedrive, start_recording,
 stop_recording); a driver object that lacks one replies ``NOT_SUPPORTED`` to it.
 
@@ -29,7 +30,8 @@ is disconnected) has its liveliness token withdrawn until it is alive again.
 Errors never crash a queryable: a malformed request gets ``BAD_REQUEST`` and the driver
 is not called; ``DriverError(code, msg)`` from the driver is replied with that code;
 any other exception (or a malformed return value) is logged and replied as
-``DRIVER_ERROR`` with its message.
+``DRIVER_ERROR`` with its message. :meth:`DriverServer.dispatch` answers one request
+without zenoh (the same code path as a query; tests and fuzzing use it).
 """
 
 from __future__ import annotations
@@ -106,6 +108,21 @@ def _str_arg(field: str) -> Callable[[dict[str, Any]], tuple[str]]:
     return lambda req: (protocol.get_str(req, field),)
 
 
+@dataclass(frozen=True)
+class Served:
+    """The answer to one request: a success reply (``ok``; ``data`` JSON, or the binary frame
+    when ``binary``) or an error reply (``code`` its ErrorCode, ``data`` the JSON error object)."""
+
+    ok: bool
+    data: bytes
+    code: str | None = None
+    binary: bool = False
+
+
+def _served_error(code: str, message: str) -> Served:
+    return Served(ok=False, data=protocol.encode_error(code, message), code=str(code))
+
+
 class _Worker:
     """A thread answering the queries of one driver in arrival order."""
 
@@ -176,6 +193,10 @@ class DriverServer:
         self._workers: list[_Worker] = []
         self._lanes: dict[str, _Worker] = {}
         self._queryables: list[Any] = []
+        self._methods: dict[str, _Method] = {}
+        self._token_order: list[str] = []           # drivers whose token _declare_all declares, last
+        #: this server's zenoh session id: the last chunk of its drivers' liveliness tokens
+        self.session_id = str(session.zid())
         self._tokens: dict[str, AliveToken | None] = {}
         self._token_lock = threading.Lock()
         self._active_navs: set[str] = set()
@@ -269,6 +290,9 @@ class DriverServer:
             self._serve(name, {protocol.extra_key(r, name): _Method(
                 lambda req: ({k: v for k, v in req.items() if k != "v"},), fn, _encode_extra)},
                 token=False)
+        # the tokens last: a client that sees one can reach every method, claim and release included
+        for driver in self._token_order:
+            self._tokens[driver] = AliveToken(self._session, self._token_key(driver))
 
     def _lane(self, name: str) -> _Worker:
         if name not in self._lanes:
@@ -286,15 +310,26 @@ class DriverServer:
                          worker: _Worker = worker) -> None:
                 worker.submit(key_expr, method, q)
             self._queryables.append(self._session.declare_queryable(key_expr, on_query))
+            self._methods[key_expr] = method
             self.keys.append(key_expr)
         if token:
-            self._tokens[driver] = AliveToken(self._session, protocol.alive_key(self.robot_id, driver))
+            self._token_order.append(driver)
+
+    def _token_key(self, driver: str) -> str:
+        return protocol.driver_alive_key(self.robot_id, driver, self.session_id)
 
     # ---------------------------------------------------------------- answering
 
-    def _handle(self, key_expr: str, method: _Method, q: zenoh.Query) -> None:
+    def dispatch(self, key_expr: str, payload: bytes) -> Served:
+        """Answer one request on ``key_expr`` (one of :attr:`keys`) in the caller's thread, as a
+        query would be answered but without zenoh: never raises for any payload."""
+        method = self._methods.get(key_expr)
+        if method is None:
+            raise KeyError(f"{key_expr!r} is not served here (served: {', '.join(self.keys)})")
+        return self._answer(key_expr, method, bytes(payload))
+
+    def _answer(self, key_expr: str, method: _Method, payload: bytes) -> Served:
         try:
-            payload = q.payload.to_bytes() if q.payload is not None else b""
             try:
                 check_request_size(len(payload), key_expr, self.bounds)
                 req = {} if method.allow_empty and not payload.strip() else protocol.decode_request(payload)
@@ -305,10 +340,10 @@ class DriverServer:
                     self.gate.check(claim_id, key_expr)
             except DriverError as exc:     # NOT_IN_CONTROL, OUT_OF_BOUNDS
                 log.info("refused %s: %s", key_expr, exc)
-                return _reply_error(key_expr, q, exc.code, exc.message)
+                return _served_error(exc.code, exc.message)
             except Exception as exc:   # ProtocolError, or any other surprise in the payload
                 log.info("bad request on %s: %s", key_expr, exc)
-                return _reply_error(key_expr, q, ErrorCode.BAD_REQUEST, f"{key_expr}: {exc}")
+                return _served_error(ErrorCode.BAD_REQUEST, f"{key_expr}: {exc}")
             try:
                 if method.lane == "queue":
                     with self._lock:
@@ -316,12 +351,12 @@ class DriverServer:
                 else:
                     result = method.call(*args)
             except DriverError as exc:
-                return _reply_error(key_expr, q, exc.code, exc.message)
+                return _served_error(exc.code, exc.message)
             except protocol.ProtocolError as exc:
-                return _reply_error(key_expr, q, ErrorCode.BAD_REQUEST, f"{key_expr}: {exc}")
+                return _served_error(ErrorCode.BAD_REQUEST, f"{key_expr}: {exc}")
             except Exception as exc:
                 log.exception("driver call %s failed", key_expr)
-                return _reply_error(key_expr, q, ErrorCode.DRIVER_ERROR, f"{type(exc).__name__}: {exc}")
+                return _served_error(ErrorCode.DRIVER_ERROR, f"{type(exc).__name__}: {exc}")
             if method.starts_motion and self.gate is not None:
                 if key_expr.split("/")[2] == "arm" and isinstance(result, str):
                     self._last_arm_motion = result
@@ -330,17 +365,28 @@ class DriverServer:
                 data = method.encode(result)
             except Exception as exc:
                 log.error("driver reply on %s is malformed: %s", key_expr, exc)
-                return _reply_error(
-                    key_expr, q, ErrorCode.DRIVER_ERROR,
-                    f"driver returned a malformed reply: {exc}")
-            try:
-                q.reply(key_expr, data, encoding=_BINARY if method.binary else _JSON)
-            except zenoh.ZError as exc:
-                log.debug("cannot reply on %s: %s", key_expr, exc)
-            _drop(q)
+                return _served_error(ErrorCode.DRIVER_ERROR, f"driver returned a malformed reply: {exc}")
+            return Served(ok=True, data=data, binary=method.binary)
         except Exception as exc:   # never let a worker thread die
             log.exception("unexpected failure answering %s", key_expr)
-            _reply_error(key_expr, q, ErrorCode.DRIVER_ERROR, f"{type(exc).__name__}: {exc}")
+            return _served_error(ErrorCode.DRIVER_ERROR, f"{type(exc).__name__}: {exc}")
+
+    def _handle(self, key_expr: str, method: _Method, q: zenoh.Query) -> None:
+        try:
+            payload = q.payload.to_bytes() if q.payload is not None else b""
+            served = self._answer(key_expr, method, payload)
+        except Exception as exc:   # never let a worker thread die
+            log.exception("unexpected failure answering %s", key_expr)
+            return _reply_error(key_expr, q, ErrorCode.DRIVER_ERROR, f"{type(exc).__name__}: {exc}")
+        try:
+            if served.ok:
+                q.reply(key_expr, served.data, encoding=_BINARY if served.binary else _JSON)
+            else:
+                q.reply_err(served.data, encoding=_JSON)
+        except zenoh.ZError as exc:   # query timed out or session closed
+            log.debug("cannot reply on %s: %s", key_expr, exc)
+        finally:
+            _drop(q)
 
     def _parse_move_joints(self, req: dict[str, Any]) -> tuple[Any, ...]:
         q, t = protocol.parse_move_joints_request(req)
@@ -467,7 +513,7 @@ class DriverServer:
             token = self._tokens.get(driver)
             if alive and token is None:
                 log.warning("%s driver of %s is alive again: token declared", driver, self.robot_id)
-                self._tokens[driver] = AliveToken(self._session, protocol.alive_key(self.robot_id, driver))
+                self._tokens[driver] = AliveToken(self._session, self._token_key(driver))
             elif not alive and token is not None:
                 log.warning("%s driver of %s is not alive (is_alive() False): token withdrawn", driver, self.robot_id)
                 token.close()
@@ -509,7 +555,7 @@ class DriverServer:
 
 
 def _claim_args(req: dict[str, Any]) -> tuple[str, str]:
-    return protocol.get_str(req, "session"), protocol.get_str(req, "claim_id")
+    return protocol.get_key_chunk(req, "session"), protocol.get_str(req, "claim_id")
 
 
 def _encode_extra(result: Any) -> bytes:

@@ -36,6 +36,8 @@ from typing import Any
 
 import yaml
 
+from drivers.bus import messages as protocol
+
 #: the repository root: processes run from here, so that they run this tree's code
 ROOT = Path(__file__).resolve().parents[2]
 LOOPBACK = "127.0.0.1"
@@ -384,8 +386,8 @@ class Rig:
             if self.sim.poll() is not None:
                 raise RigError(f"mmpa sim exited with {self.sim.poll()} (see {self.sim.stderr}): {self.sim.tail(5)}")
             if (self.observer.truth(timeout_s=0.5) is not None
-                    and self.observer.liveliness_present(f"mmpa/{self.robot_id}/arm/alive")
-                    and self.observer.liveliness_present(f"mmpa/{self.robot_id}/camera/alive")):
+                    and self.observer.liveliness_present(protocol.alive_pattern(self.robot_id, "arm"))
+                    and self.observer.liveliness_present(protocol.alive_pattern(self.robot_id, "camera"))):
                 return
             if time.monotonic() >= deadline:
                 raise RigError(f"the simulator was not reachable within {timeout_s:.0f} s (see {self.sim.stderr})")

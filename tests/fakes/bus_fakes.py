@@ -184,3 +184,45 @@ class FakeBase(_Injectable):
     def get_pose(self) -> np.ndarray:
         self._enter("get_pose")
         return self.T_map_mobile.copy()
+
+
+class Impostor:
+    """A stranger's queryables on a robot's keys (issue 12): every request on ``methods`` of
+    ``driver`` is recorded and answered as the real driver would answer it, but with made-up
+    content (``arm/state``: joints ``FAKE_Q``; a motion start: the id ``FAKE_ID``). ``token``:
+    also declare a liveliness token of the driver with this session's own zenoh id.
+    ``close()`` undeclares everything (the session stays open)."""
+
+    FAKE_Q = [0.3, -1.0, 1.0, -1.0, -1.0, 0.3]
+    FAKE_ID = "impostor-motion"
+
+    def __init__(self, session, robot_id: str, driver: str = "arm",
+                 methods: tuple[str, ...] = ("state", "move_joints"), token: bool = False):
+        from drivers.bus import messages as protocol
+        from mmpa_bt.geometry import T_from_xyzrpy
+
+        self.hits: list[str] = []
+        self._lock = threading.Lock()
+        state = {"q": self.FAKE_Q, "T_base_tcp": T_from_xyzrpy([0.4, 0.0, 0.3, 180.0, 0.0, 0.0]).tolist(),
+                 "moving": False, "stamp": 0.0, "extra": {}}
+        fields = {"state": state, "move_joints": {"motion_id": self.FAKE_ID}, "navigate": {"nav_id": self.FAKE_ID},
+                  "pose": {"T_map_mobile": np.eye(4).tolist()}}
+
+        def answer(q, method: str) -> None:
+            with self._lock:
+                self.hits.append(method)
+            q.reply(q.key_expr, protocol.encode_ok(fields.get(method, {})))
+            q.drop()
+
+        self._queryables = [session.declare_queryable(protocol.key(robot_id, driver, m),
+                                                      lambda q, m=m: answer(q, m)) for m in methods]
+        self._token = (session.liveliness().declare_token(protocol.driver_alive_key(robot_id, driver, str(session.zid())))
+                       if token else None)
+
+    def close(self) -> None:
+        for qa in self._queryables:
+            qa.undeclare()
+        self._queryables = []
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None

@@ -19,9 +19,11 @@ from drivers.bus.session import (
     LivelinessWatcher,
     RunnerPresence,
     free_tcp_port,
+    live_tokens,
     loopback_pair,
     open_loopback_pair,
     open_session,
+    query_all,
     request,
     request_bytes,
 )
@@ -240,6 +242,30 @@ def test_request_argument_errors(pair):
             request(client, "t/x", {}, timeout_s=bad)
 
 
+def test_a_single_driver_costs_no_wait_for_other_repliers(pair):
+    """The query waits for every replier, and zenoh ends it as soon as the one queryable has
+    answered: nowhere near the timeout (measured ~0.3 ms a request on loopback)."""
+    server, client = pair
+    qa, tok = serve_ready(server, client, "t/one", json_reply(lambda req: {}))
+    t0 = time.monotonic()
+    for _ in range(50):
+        request(client, "t/one", {}, timeout_s=5.0)
+    assert (time.monotonic() - t0) / 50 < 0.05
+
+
+def test_query_all_returns_every_reply_with_its_replier(pair):
+    server, client = pair
+    qa, tok = serve_ready(server, client, "t/all", json_reply(lambda req: {"n": 1}))
+    (answer,) = query_all(client, "t/all", protocol.encode_request({}), timeout_s=5.0)
+    assert answer.ok and answer.replier == str(server.zid()) and not answer.is_zenoh_timeout
+    held: list[zenoh.Query] = []
+    qs = server.declare_queryable("t/held", held.append)
+    assert wait_until(lambda: (query_all(client, "t/held", b"{}", 0.2), held)[1] != [])
+    assert query_all(client, "t/held", b"{}", timeout_s=0.2) == []      # zenoh's own timeout is left out
+    held.clear()
+    qs.undeclare()
+
+
 def test_request_on_closed_session():
     with open_session() as s:
         pass
@@ -277,6 +303,20 @@ def test_watcher_sees_existing_token_at_once(pair):
             with LivelinessWatcher(client, "mmpa/r/camera/alive") as w:
                 assert w.alive
             assert not other.alive
+
+
+def test_wait_for_and_live_tokens(pair):
+    server, client = pair
+    with LivelinessWatcher(client, "mmpa/r/arm/alive/*") as w:
+        assert not w.wait_for(lambda present: len(present) == 2, 0.05)
+        a, b = AliveToken(server, "mmpa/r/arm/alive/a1"), AliveToken(server, "mmpa/r/arm/alive/b2")
+        assert w.wait_for(lambda present: present == {"mmpa/r/arm/alive/a1", "mmpa/r/arm/alive/b2"}, 5.0)
+        assert live_tokens(client, "mmpa/r/arm/alive/*") == {"mmpa/r/arm/alive/a1", "mmpa/r/arm/alive/b2"}
+        a.close()
+        assert w.wait_for(lambda present: present == {"mmpa/r/arm/alive/b2"}, 5.0)
+        b.close()
+    assert not w.wait_for(lambda present: True, 0.01)     # closed: False at once
+    assert live_tokens(client, "mmpa/r/nothing/*") == frozenset()
 
 
 def test_token_gone_when_peer_session_closes():
