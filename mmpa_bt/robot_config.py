@@ -13,7 +13,7 @@ from typing import Any, Literal
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from mmpa_bt.errors import ConfigurationError
 from mmpa_bt.kinematics import ArmModel
@@ -35,7 +35,31 @@ class SimSection(_Strict):
 
 
 class BusSection(_Strict):
+    """Which bus profile the robot's processes use (DESIGN.md §7).
+
+    ``loopback`` (default): ``config`` names a zenoh json5 file (relative to the robot config).
+    ``secure``: a zenoh router at ``router`` (``tls/<host>:<port>``), mutual TLS with the
+    certificates in ``certs`` (the directory of ``mmpa certs init``, relative to the robot
+    config) and the router's access control; ``config`` is not used then.
+    """
+
+    profile: Literal["loopback", "secure"] = "loopback"
     config: str | None = None  # zenoh json5, relative to the robot config file
+    certs: str | None = None
+    router: str | None = Field(default=None, pattern=r"^tls/\S+:\d+$")
+
+    @model_validator(mode="after")
+    def _profile_fields(self) -> BusSection:
+        if self.profile == "secure":
+            missing = [f for f in ("certs", "router") if getattr(self, f) is None]
+            if missing:
+                raise ValueError(f"profile secure needs {' and '.join(missing)} "
+                                 f"(create them with `mmpa certs init DIR --robot NAME`)")
+            if self.config is not None:
+                raise ValueError("config is a loopback-profile setting; the secure profile builds its own")
+        elif self.certs is not None or self.router is not None:
+            raise ValueError("certs and router belong to profile: secure")
+        return self
 
 
 class RobotConfig(_Strict):

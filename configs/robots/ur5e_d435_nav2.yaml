@@ -36,6 +36,11 @@ bus:
   # Every process (drivers, runner, Nav2's zenoh bridge) connects to one zenoh router on the
   # robot PC at tcp/127.0.0.1:7447 (zenohd, or rmw_zenohd on the ROS 2 side); scouting off.
   config: ../zenoh/loopback-connect.json5
+  # With drivers, runner or monitors on other hosts, use the secure profile instead (README,
+  # "Deploying on a network"): `mmpa certs init /etc/mmpa/certs --robot ur5e_mobile_1`, then
+  #   profile: secure
+  #   certs: /etc/mmpa/certs
+  #   router: tls/127.0.0.1:7447     # `mmpa router --robot THIS_FILE` serves it
 
 # --- UR arm driver (drivers/ur, validated by drivers.ur.config.URConfig) --------------------
 ur:

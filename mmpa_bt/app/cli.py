@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import sys
 import tempfile
+from contextlib import contextmanager
 from enum import Enum
 from pathlib import Path
 
@@ -211,13 +212,35 @@ def demo(out: Path | None = typer.Option(None, "--out", help="directory for the 
     raise typer.Exit(code)
 
 
+INSECURE_LISTEN_OPT = typer.Option(False, "--insecure-listen",
+                                   help="allow listening beyond loopback WITHOUT the secure profile (anyone on the "
+                                        "network may then command the robot)")
+
+
+def _check_listen(bus_cfg, insecure_listen: bool):
+    """``bus_cfg`` with the operator's ``--insecure-listen``; a listener beyond loopback outside the
+    secure profile exits 2, naming the endpoint (drivers.bus.session.check_listen_policy)."""
+    from drivers.bus.session import check_listen_policy
+
+    bus_cfg = bus_cfg.model_copy(update={"insecure_listen": insecure_listen})
+    try:
+        check_listen_policy(bus_cfg)
+    except ConfigurationError as exc:
+        _err(str(exc))
+        raise typer.Exit(2) from None
+    return bus_cfg
+
+
 @app.command()
 def sim(world: Path | None = typer.Option(None, "--world", help="world config YAML (default: the demo world)"),
         listen: str = typer.Option("tcp/127.0.0.1:7447", "--listen", help="zenoh endpoint to listen on"),
         bus: Path | None = typer.Option(None, "--bus", help="zenoh json5 config to use instead of --listen "
                                                            "(e.g. connect to a router)"),
+        robot: Path | None = typer.Option(None, "--robot", help="robot config whose bus profile to use instead of "
+                                                                "--listen/--bus (secure: the `sim` certificate)"),
         deadman_ms: float = typer.Option(300.0, "--deadman-ms", min=10.0,
                                          help="stop a motion when the claimant's heartbeat is older than this (ms)"),
+        insecure_listen: bool = INSECURE_LISTEN_OPT,
         seed: int | None = SEED_OPT) -> None:
     """Serve the simulated drivers (arm, camera, base, truth, fault injection) until Ctrl-C or SIGTERM."""
     import threading
@@ -225,25 +248,35 @@ def sim(world: Path | None = typer.Option(None, "--world", help="world config YA
     from pydantic import ValidationError
 
     from drivers.bus.serve import serve_drivers
-    from drivers.bus.session import BusConfig, open_session
+    from drivers.bus.session import BusConfig
     from drivers.sim.arm import SimArm
     from drivers.sim.base import SimBase
     from drivers.sim.camera import SimCamera
     from drivers.sim.config import load_world_config
     from drivers.sim.world import SimWorld
+    from mmpa_bt.app.bus_profile import bus_config_for
     from mmpa_bt.app.connection import sim_services
 
     try:
+        if robot is not None:
+            cfg = _robot(robot)
+            bus_cfg = bus_config_for(cfg, "sim")
+            world = world or cfg.resolve(cfg.sim.world)
+            where = f"the {cfg.bus.profile} profile of {robot}"
+        else:
+            bus_cfg = BusConfig.from_file(bus) if bus is not None else BusConfig(mode="peer", listen=[listen], connect=[])
+            where = str(bus) if bus is not None else listen
         wcfg = load_world_config(world, **({"seed": seed} if seed is not None else {}))
-        bus_cfg = BusConfig.from_file(bus) if bus is not None else BusConfig(mode="peer", listen=[listen], connect=[])
+        if robot is not None and wcfg.robot_id != cfg.robot_id:
+            raise ConfigurationError(f"{world}: robot_id {wcfg.robot_id!r} differs from {robot}'s {cfg.robot_id!r}")
     except (ConfigurationError, ValidationError) as exc:   # a bad world file or endpoint names it
         _err(str(exc))
         raise typer.Exit(2) from None
+    bus_cfg = _check_listen(bus_cfg, insecure_listen)
     w = SimWorld(wcfg)
     _install_sigint_as_keyboard_interrupt()
-    where = str(bus) if bus is not None else listen
     deadman_s = deadman_ms / 1000.0
-    with open_session(bus_cfg) as session, serve_drivers(
+    with _open_or_exit(bus_cfg) as session, serve_drivers(
             session, wcfg.robot_id, arm=SimArm(w), base=SimBase(w), extra=sim_services(w), deadman_s=deadman_s), \
             serve_drivers(session, wcfg.robot_id, camera=SimCamera(w)):
         print(f"simulated robot {wcfg.robot_id!r} served on {where}; Ctrl-C to stop", flush=True)
@@ -253,6 +286,22 @@ def sim(world: Path | None = typer.Option(None, "--world", help="world config YA
             print("stopped")
 
 
+@contextmanager
+def _open_or_exit(bus_cfg):
+    """``open_session``; a session zenoh cannot open (port taken, router unreachable) exits 1, named."""
+    from drivers.bus.session import BusError, close_session, open_raw
+
+    try:
+        session = open_raw(bus_cfg)
+    except BusError as exc:
+        _err(str(exc))
+        raise typer.Exit(1) from None
+    try:
+        yield session
+    finally:
+        close_session(session)
+
+
 class DriverKind(str, Enum):
     arm = "arm"
     camera = "camera"
@@ -260,25 +309,26 @@ class DriverKind(str, Enum):
 
 
 @app.command()
-def driver(kind: DriverKind, robot: Path = typer.Option(..., "--robot", help="robot config YAML of a real robot")) -> None:
+def driver(kind: DriverKind, robot: Path = typer.Option(..., "--robot", help="robot config YAML of a real robot"),
+           insecure_listen: bool = INSECURE_LISTEN_OPT) -> None:
     """Serve a real driver (arm: UR via ur_rtde, camera: RealSense, base: Nav2) until Ctrl-C."""
     import threading
 
     from drivers.bus.serve import serve_drivers
-    from drivers.bus.session import BusConfig, open_session
+    from mmpa_bt.app.bus_profile import bus_config_for
 
     cfg = _robot(robot)
-    if cfg.kind != "real" or cfg.bus.config is None:
-        _err(f"{cfg.source}: kind must be 'real' with a bus.config zenoh file to serve a real driver "
-             f"(the simulated drivers are served by `mmpa sim`)")
+    if cfg.kind != "real":
+        _err(f"{cfg.source}: kind must be 'real' to serve a real driver (the simulated drivers are served by `mmpa sim`)")
         raise typer.Exit(2)
-    _install_sigint_as_keyboard_interrupt()
     try:
-        bus_cfg = BusConfig.from_file(cfg.resolve(cfg.bus.config))
+        bus_cfg = bus_config_for(cfg, kind.value)
     except ConfigurationError as exc:
-        _err(f"{cfg.source}: bus.config: {exc}")
+        _err(str(exc))
         raise typer.Exit(2) from None
-    with open_session(bus_cfg) as session:
+    bus_cfg = _check_listen(bus_cfg, insecure_listen)
+    _install_sigint_as_keyboard_interrupt()
+    with _open_or_exit(bus_cfg) as session:
         try:
             impl = _make_driver(kind, cfg, session)
         except ConfigurationError as exc:  # configuration errors name file and field
@@ -297,6 +347,69 @@ def driver(kind: DriverKind, robot: Path = typer.Option(..., "--robot", help="ro
             close = getattr(impl, "close", None)
             if callable(close):
                 close()
+
+
+ROUTER_READY = "zenoh router ready"
+
+
+@app.command()
+def router(robot: Path = typer.Option(..., "--robot", help="robot config YAML with bus.profile: secure")) -> None:
+    """Serve the robot's zenoh router of the secure profile (TLS, access control) until Ctrl-C or SIGTERM.
+    (`zenohd -c DIR/router.json5`, written by `mmpa certs init`, is the same router.)"""
+    import threading
+
+    from mmpa_bt.app.bus_profile import bus_config_for
+
+    cfg = _robot(robot)
+    if cfg.bus.profile != "secure":
+        _err(f"{cfg.source}: bus.profile: a router is part of the secure profile (this robot uses {cfg.bus.profile!r})")
+        raise typer.Exit(2)
+    try:
+        bus_cfg = bus_config_for(cfg, "router")
+    except ConfigurationError as exc:
+        _err(str(exc))
+        raise typer.Exit(2) from None
+    _install_sigint_as_keyboard_interrupt()
+    with _open_or_exit(bus_cfg):
+        print(f"{ROUTER_READY} on {cfg.bus.router} (robot {cfg.robot_id!r}, mutual TLS, access control); "
+              f"Ctrl-C to stop", flush=True)
+        try:
+            threading.Event().wait()
+        except KeyboardInterrupt:
+            print("stopped")
+
+
+certs_app = typer.Typer(no_args_is_help=True, help="Certificates of the secure bus profile.")
+app.add_typer(certs_app, name="certs")
+
+
+@certs_app.command("init")
+def certs_init(directory: Path = typer.Argument(..., help="new (or empty) directory for the CA and certificates"),
+               robot: str = typer.Option(..., "--robot", help="robot id (robot_id of its robot config)"),
+               router: str = typer.Option("tls/127.0.0.1:7447", "--router", help="the router's endpoint, tls/HOST:PORT"),
+               router_host: list[str] = typer.Option([], "--router-host",
+                                                      help="another name or address clients reach the router by "
+                                                           "(repeatable; 127.0.0.1 and localhost are always in)")) -> None:
+    """Create a CA and one certificate per role (router, runner, monitor, arm, camera, base, sim), and the
+    zenoh configs of the secure profile for them."""
+    from drivers.bus.certs import init_certificates
+    from drivers.bus.secure import SecureProfile, write_profile_files
+
+    try:
+        host = router.removeprefix("tls/").rsplit(":", 1)[0].strip("[]")
+        hosts = tuple(dict.fromkeys([*router_host, host]))
+        pairs = init_certificates(directory, robot, router_hosts=hosts)
+        profile = SecureProfile(robot_id=robot, certs_dir=directory.resolve(), router=router)
+        files = write_profile_files(profile, directory / "zenoh")
+    except ConfigurationError as exc:
+        _err(str(exc))
+        raise typer.Exit(2) from None
+    c = _console()
+    c.print(f"CA and certificates of robot {robot!r} in {directory}: " + ", ".join(sorted(pairs)))
+    c.print(f"zenoh configs: {', '.join(p.name for p in files)} in {directory / 'zenoh'}")
+    c.print(f"Keep {directory / 'ca.key'} offline; give each host only its role's .pem/.key and ca.pem.")
+    c.print("In the robot config:\n  bus:\n    profile: secure\n"
+            f"    certs: {directory.resolve()}\n    router: {router}")
 
 
 def _make_driver(kind: DriverKind, cfg, session):
@@ -357,6 +470,14 @@ def bench_faults(out: Path = typer.Option(Path("out/bench-faults"), "--out"),
     from mmpa_bt.bench.faults import run_cli
 
     raise typer.Exit(run_cli(out=out, repeats=repeats, quick=quick))
+
+
+@bench_app.command("security")
+def bench_security(out: Path = typer.Option(Path("out/bench-security"), "--out")) -> None:
+    """The secure profile and the file checks tried as an attacker would (router, simulator, runner as processes)."""
+    from mmpa_bt.bench.security import run_cli
+
+    raise typer.Exit(run_cli(out=out))
 
 
 def main() -> None:

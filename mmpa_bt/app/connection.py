@@ -108,7 +108,7 @@ def connect_robot(cfg: RobotConfig, sim: SimOptions | None = None) -> Iterator[R
     from drivers.bus.client import connect_clients
     from drivers.bus.control import claim_control
     from drivers.bus.serve import serve_drivers
-    from drivers.bus.session import BusConfig, open_loopback_pair, open_session
+    from drivers.bus.session import open_loopback_pair, open_session
 
     timeout_s = cfg.request_timeout_s
     with ExitStack() as stack:
@@ -125,9 +125,9 @@ def connect_robot(cfg: RobotConfig, sim: SimOptions | None = None) -> Iterator[R
                 server, cfg.robot_id, arm=SimArm(world), base=SimBase(world), extra=sim_services(world)))
             stack.enter_context(serve_drivers(server, cfg.robot_id, camera=SimCamera(world)))
         else:
-            if cfg.bus.config is None:
-                raise ValueError(f"{cfg.source}: bus.config: a real robot needs a zenoh config file")
-            session = stack.enter_context(open_session(BusConfig.from_file(cfg.resolve(cfg.bus.config))))
+            from mmpa_bt.app.bus_profile import bus_config_for
+
+            session = stack.enter_context(open_session(bus_config_for(cfg, "runner")))
         publisher = session.declare_publisher(protocol.runner_status_key(cfg.robot_id))
         stack.callback(publisher.undeclare)
         clients = connect_clients(session, cfg.robot_id, timeout_s=timeout_s)
