@@ -157,6 +157,7 @@ def run(task: Path, robot: Path | None = ROBOT_OPT,
 
 
 def _teach(name: str, cfg, out_dir: Path, scripted: str, seed, quiet) -> object:
+    from drivers.interfaces import DriverError
     from mmpa_bt.app.connection import RobotConnectionError, SimOptions, connect_robot
     from mmpa_bt.app.progress import ProgressPrinter
     from mmpa_bt.app.teach import TeachAborted, TeachError, teach_guided, teach_scripted
@@ -177,6 +178,12 @@ def _teach(name: str, cfg, out_dir: Path, scripted: str, seed, quiet) -> object:
     except RobotConnectionError as exc:
         _err(str(exc))
         raise typer.Exit(2) from None
+    except ConfigurationError as exc:       # the bus profile: certificates, config file
+        _err(str(exc))
+        raise typer.Exit(2) from None
+    except DriverError as exc:              # DRIVER_CONFLICT, NOT_IN_CONTROL, DRIVER_LOST at connect
+        _err(f"teach failed, nothing written: {exc}")
+        raise typer.Exit(1) from None
 
 
 @app.command()
