@@ -5,12 +5,14 @@ the taught parking pose), places the wrist camera at the demo world's sampling p
 captures the reference cloud, then demonstrates the valve-turning path: the arm really
 moves along it over the bus while the path is recorded at a fixed rate. The bundle and
 a task file are written atomically at the end; an error or Ctrl-C before then leaves no
-partial bundle.
+partial bundle. An existing task file is never overwritten (it may hold an operator's
+edited tree): the fresh tree goes to ``NAME.new.yaml`` (then ``NAME.new-2.yaml``, ...).
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -23,6 +25,7 @@ from mmpa_bt.errors import MmpaError
 from mmpa_bt.geometry import inv_T
 from mmpa_bt.path import TaughtPath
 from mmpa_bt.robot_config import RobotConfig
+from mmpa_bt.task.atomic import create_exclusive
 from mmpa_bt.task.bundle import Bundle, now_iso, save_bundle
 
 if TYPE_CHECKING:
@@ -68,10 +71,42 @@ class TeachError(MmpaError, RuntimeError):
 
 @dataclass
 class TeachResult:
+    """What teaching wrote: ``task_file`` is the task file it created (``NAME.yaml``, or
+    ``NAME.new.yaml`` etc. when ``NAME.yaml`` existed: then ``kept_task_file`` is that one)."""
+
     task_file: Path
     bundle_dir: Path
     samples: int
     reference_points: int
+    kept_task_file: Path | None = None
+
+
+#: how many ``NAME.new-K.yaml`` names teaching tries before giving up
+MAX_TASK_FILE_VARIANTS = 100
+
+
+def _task_file_names(out_dir: Path, task: str) -> Iterator[Path]:
+    """``NAME.yaml``, ``NAME.new.yaml``, ``NAME.new-2.yaml``, ... up to MAX_TASK_FILE_VARIANTS names."""
+    yield out_dir / f"{task}.yaml"
+    yield out_dir / f"{task}.new.yaml"
+    for k in range(2, MAX_TASK_FILE_VARIANTS):
+        yield out_dir / f"{task}.new-{k}.yaml"
+
+
+def write_task_file(out_dir: Path, task: str, render: Callable[[str], str]) -> tuple[Path, Path | None]:
+    """Create the task file of ``task`` in ``out_dir`` without ever overwriting one.
+
+    ``render(file_name) -> str`` gives the text. The first name of ``NAME.yaml``, ``NAME.new.yaml``,
+    ``NAME.new-2.yaml``, ... that does not exist is created atomically (unique temporary file,
+    fsync, hard link: fails rather than replaces). Returns (file written, ``NAME.yaml`` when it
+    was kept, else None); TeachError when every name is taken.
+    """
+    names = list(_task_file_names(out_dir, task))
+    for path in names:
+        if create_exclusive(path, render(path.name).encode()):
+            return path, (names[0] if path != names[0] else None)
+    raise TeachError(f"{names[0]} and {len(names) - 1} variants ({names[1].name}, ...) all exist: remove old "
+                     "ones to get a fresh task file (the bundle was written)")
 
 
 def _run_motion(arm, q: np.ndarray, t: np.ndarray, timeout_s: float) -> None:
@@ -187,15 +222,15 @@ def _write_task(task: str, out_dir: Path, cfg: RobotConfig, T_map_mobile: np.nda
                     T_tcp_camera=cfg.T_tcp_camera, intrinsics=frame.intrinsics, reference=reference, path=path,
                     reference_frame=frame)
     bundle_dir = save_bundle(bundle, out_dir / f"{task}.bundle")
-    task_file = out_dir / f"{task}.yaml"
-    text = TASK_TEMPLATE.format(task=task, created=bundle.created, demo=demo, file=task_file.name,
-                                bundle=bundle_dir.name)
-    tmp = task_file.with_name(f".{task_file.name}.tmp")
-    tmp.write_text(text)
-    tmp.replace(task_file)
-    printer.line(f"wrote {task_file} and {bundle_dir}")
+    task_file, kept = write_task_file(out_dir, task, lambda name: TASK_TEMPLATE.format(
+        task=task, created=bundle.created, demo=demo, file=name, bundle=bundle_dir.name))
+    if kept is None:
+        printer.line(f"wrote {task_file} and {bundle_dir}")
+    else:
+        printer.line(f"wrote {bundle_dir}; kept {kept} (it exists and now uses the new bundle) and wrote the "
+                     f"fresh task tree to {task_file}")
     return TeachResult(task_file=task_file, bundle_dir=bundle_dir, samples=len(path),
-                       reference_points=len(reference.points))
+                       reference_points=len(reference.points), kept_task_file=kept)
 
 
 # ---------------------------------------------------------------- guided teaching by hand

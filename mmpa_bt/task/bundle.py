@@ -1,4 +1,4 @@
-"""The taught-task bundle on disk (DESIGN.md §4): versioned, checksummed, written atomically.
+"""The taught-task bundle on disk (DESIGN.md §4): versioned, checksummed, content-checked, written atomically.
 
 A bundle is a directory ``<task>.bundle/`` holding
 - ``bundle.yaml``: format version, robot id, arm model, creation time, ``T_map_mobile``
@@ -14,32 +14,46 @@ A bundle is a directory ``<task>.bundle/`` holding
   mmpa_bt.task.bundle_cache), keyed by the sha256 of the files it derives from, never
   listed in ``files``, rebuilt when missing or stale.
 
-Writing goes to a temporary sibling directory that is renamed into place, so an
-interrupted teach leaves the old bundle or the new one, never a half-written one.
-Loading checks the version and every checksum and names the file and field that is wrong.
+Loading trusts nothing it has not checked, and a matching checksum proves only that the
+manifest and the file agree: ``files`` names must be plain names of the known data files
+(no ``/``, ``..``, absolute paths; a symbolic link is refused), every file is a regular file
+under a size cap, and its content is parsed completely: the PLY to its last byte with no
+NaN and no zero-filled block (``mmpa_bt.task.ply``), the NPZ without unpickling and with
+shapes, dtypes and finite depth checked (``mmpa_bt.task.npz_frame``), every path row, and
+the manifest with bounded YAML (``mmpa_bt.task.safe_yaml``). Every problem is a
+``BundleError`` line naming the file and the field.
+
+Writing goes to a temporary sibling that is fsynced and swapped into place
+(``mmpa_bt.task.bundle_swap``): a complete bundle is at the task's path at every instant
+where the system can exchange two names atomically (Linux), otherwise after the recovery
+that the next load or save runs. An interrupted teach leaves the old bundle or the new one.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import io
 import os
-import shutil
-import tempfile
-from dataclasses import dataclass
+import re
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from mmpa_bt.errors import TaughtDataError
 from mmpa_bt.geometry import T_from_xyz_quat, as_rigid, xyz_quat_from_T
 from mmpa_bt.path import TaughtPath
 from mmpa_bt.rgbd import Intrinsics, RGBDFrame
+from mmpa_bt.task import atomic, bundle_swap
+from mmpa_bt.task.npz_frame import MAX_SIDE_PX, FrameFileError, format_frame_npz, parse_frame_npz
+from mmpa_bt.task.ply import PlyCloud, PlyError, format_ply, parse_ply
+from mmpa_bt.task.safe_yaml import error_position, load_limited
 
 if TYPE_CHECKING:
     import open3d as o3d
@@ -51,6 +65,11 @@ REFERENCE_FRAME = "reference_rgbd.npz"
 PATH = "path.csv"
 CACHE_DIR = "cache"
 PATH_COLUMNS = ["t", "x", "y", "z", "qx", "qy", "qz", "qw", "q1", "q2", "q3", "q4", "q5", "q6", "tool"]
+#: the data files a version-1 bundle may list, and the most bytes each may have
+DATA_FILES: dict[str, int] = {REFERENCE: 512 * 2**20, PATH: 64 * 2**20, REFERENCE_FRAME: 512 * 2**20}
+REQUIRED_FILES = (REFERENCE, PATH)
+MAX_MANIFEST_BYTES = 2**20
+_SHA256_RE = re.compile(r"^[0-9a-f]{64}$")
 
 
 class BundleError(TaughtDataError):
@@ -61,11 +80,12 @@ def _check_T(value: Any) -> list[list[float]]:
     T = np.asarray(value, dtype=float)
     if T.shape != (4, 4):
         raise ValueError(f"expected a 4x4 matrix, got shape {T.shape}")
-    return as_rigid(T, "the matrix", tol=1e-5).tolist()
+    with np.errstate(all="ignore"):           # 1e308 entries overflow in the check, and fail it
+        return as_rigid(T, "the matrix", tol=1e-5).tolist()
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 class _SamplingPose(_Strict):
@@ -83,16 +103,32 @@ class _SamplingPose(_Strict):
 
 
 class _Intrinsics(_Strict):
-    fx: float
-    fy: float
+    fx: float = Field(gt=0)
+    fy: float = Field(gt=0)
     cx: float
     cy: float
-    width: int
-    height: int
+    width: int = Field(ge=1, le=MAX_SIDE_PX)
+    height: int = Field(ge=1, le=MAX_SIDE_PX)
 
 
 class _FileEntry(_Strict):
     sha256: str
+
+    @field_validator("sha256")
+    @classmethod
+    def _hex(cls, v: str) -> str:
+        if not _SHA256_RE.match(v):
+            raise ValueError("expected 64 lowercase hexadecimal digits")
+        return v
+
+
+def plain_name_problem(name: str) -> str | None:
+    """Why ``name`` is not a plain file name inside a bundle directory (None: it is)."""
+    if not name or name in (".", "..") or "/" in name or "\\" in name or "\0" in name:
+        return "must be a plain file name inside the bundle (no '/', '..' or absolute path)"
+    if name not in DATA_FILES:
+        return f"is not a data file of a version-{FORMAT_VERSION} bundle (known: {', '.join(DATA_FILES)})"
+    return None
 
 
 class _Manifest(_Strict):
@@ -109,6 +145,16 @@ class _Manifest(_Strict):
 
     _T1 = field_validator("T_map_mobile")(_check_T)
     _T2 = field_validator("T_tcp_camera")(_check_T)
+
+    @field_validator("files", mode="before")
+    @classmethod
+    def _plain_names(cls, v: Any) -> Any:
+        if isinstance(v, dict):
+            for name in v:
+                why = plain_name_problem(name) if isinstance(name, str) else "must be a file name"
+                if why:
+                    raise ValueError(f"{str(name)[:80]!r} {why}")
+        return v
 
 
 @dataclass
@@ -170,7 +216,10 @@ def path_to_csv(path: TaughtPath) -> str:
 
 def path_from_csv(text: str, where: str = PATH) -> TaughtPath:
     """Parse ``path.csv`` text; errors name the file, line and column."""
-    rows = list(csv.reader(io.StringIO(text)))
+    try:
+        rows = list(csv.reader(io.StringIO(text)))
+    except csv.Error as exc:     # an over-long field, a stray quote
+        raise BundleError(f"{where}: not valid CSV: {exc}") from None
     if not rows or rows[0] != PATH_COLUMNS:
         raise BundleError(f"{where}:1: header must be {','.join(PATH_COLUMNS)}")
     t, T, q, ev = [], [], [], []
@@ -179,14 +228,17 @@ def path_from_csv(text: str, where: str = PATH) -> TaughtPath:
             continue
         if len(row) != len(PATH_COLUMNS):
             raise BundleError(f"{where}:{lineno}: expected {len(PATH_COLUMNS)} columns, got {len(row)}")
-        try:
-            vals = [float(v) for v in row[:14]]
-        except ValueError as exc:
-            raise BundleError(f"{where}:{lineno}: {exc}") from None
+        vals = []
+        for col, v in enumerate(row[:14]):
+            try:
+                vals.append(float(v))
+            except ValueError:
+                raise BundleError(f"{where}:{lineno}: column {PATH_COLUMNS[col]}: not a number: {v[:40]!r}") from None
         if not np.all(np.isfinite(vals)):
             raise BundleError(f"{where}:{lineno}: non-finite value")
         quat = np.asarray(vals[4:8])
-        n = np.linalg.norm(quat)
+        with np.errstate(all="ignore"):
+            n = np.linalg.norm(quat)
         if abs(n - 1.0) > 1e-3:
             raise BundleError(f"{where}:{lineno}: column qx..qw: quaternion norm {n:.4f} is not 1")
         t.append(vals[0])
@@ -198,163 +250,287 @@ def path_from_csv(text: str, where: str = PATH) -> TaughtPath:
     try:
         return TaughtPath(t=np.array(t), T_base_tcp=np.array(T), q=np.array(q), events=ev)
     except ValueError as exc:
-        raise BundleError(f"{where}: {exc}") from None
+        raise BundleError(f"{where}: {str(exc)[:200]}") from None
 
 
-# ---------------------------------------------------------------- loading
+# ---------------------------------------------------------------- reading and checking
 
-def _read_manifest(bundle_dir: Path) -> _Manifest:
-    mpath = bundle_dir / MANIFEST
-    if not bundle_dir.is_dir():
-        raise BundleError(f"{bundle_dir}: bundle directory not found")
-    if not mpath.is_file():
-        raise BundleError(f"{mpath}: missing")
+@dataclass
+class _Inspection:
+    """What reading a bundle directory found: the parsed parts (None where unsound) and the problems."""
+
+    manifest: _Manifest | None = None
+    cloud: PlyCloud | None = None
+    path: TaughtPath | None = None
+    frame: RGBDFrame | None = None
+    problems: list[str] = field(default_factory=list)
+
+
+def _read_member(dir_fd: int, bundle_dir: Path, name: str, limit: int) -> bytes:
+    """The bytes of the regular file ``name`` of the opened bundle directory; BundleError otherwise.
+
+    Opened relative to the directory (one consistent directory even if it is renamed meanwhile)
+    and never through a symbolic link."""
+    where = bundle_dir / name
     try:
-        raw = yaml.safe_load(mpath.read_text())
+        fd = os.open(name, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK, dir_fd=dir_fd)
+    except FileNotFoundError:
+        raise BundleError(f"{where}: missing" + ("" if name == MANIFEST else f" (listed in {MANIFEST} files)")) from None
+    except OSError as exc:
+        if os.path.islink(where):
+            raise BundleError(f"{where}: is a symbolic link: bundle files must be regular files inside the bundle") from None
+        raise BundleError(f"{where}: cannot be read: {exc.strerror}") from None
+    with os.fdopen(fd, "rb") as f:
+        st = os.fstat(f.fileno())
+        if not (st.st_mode & 0o170000 == 0o100000):
+            raise BundleError(f"{where}: not a regular file")
+        if st.st_size > limit:
+            raise BundleError(f"{where}: {st.st_size} bytes, over the {limit} byte limit of a bundle file")
+        data = f.read(limit + 1)
+    if len(data) > limit:
+        raise BundleError(f"{where}: over the {limit} byte limit of a bundle file")
+    return data
+
+
+def _parse_manifest(data: bytes, mpath: Path) -> _Manifest:
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise BundleError(f"{mpath}: not UTF-8 text (byte {exc.start})") from None
+    try:
+        raw = load_limited(text)
     except yaml.YAMLError as exc:
-        raise BundleError(f"{mpath}: not valid YAML: {exc}") from None
+        where = error_position(exc, text)
+        at = f":{where[0]}:{where[1]}" if where else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise BundleError(_one_line(f"{mpath}{at}: not valid YAML: {problem}")) from None
     if not isinstance(raw, dict):
         raise BundleError(f"{mpath}: expected a mapping at the top level")
     version = raw.get("format_version")
-    if version != FORMAT_VERSION:
-        raise BundleError(f"{mpath}: format_version: expected {FORMAT_VERSION}, got {version!r}")
+    if version != FORMAT_VERSION or type(version) is not int:
+        raise BundleError(f"{mpath}: format_version: expected {FORMAT_VERSION}, got {str(version)[:40]!r}")
     try:
         return _Manifest.model_validate(raw)
     except ValidationError as exc:
-        lines = [f"{mpath}: {'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()]
+        lines = []
+        for e in exc.errors():
+            loc = ".".join(str(p)[:80] for p in e["loc"])
+            lines.append(_one_line(f"{mpath}: {loc}: {e['msg'].removeprefix('Value error, ')}"))
         raise BundleError("\n".join(lines)) from None
 
 
-def verify_bundle(bundle_dir: str | os.PathLike[str]) -> list[str]:
-    """Check manifest, checksums and the path file without loading the cloud (no open3d).
+def _parse_member(name: str, data: bytes, where: Path, inspection: _Inspection) -> None:
+    """Parse one data file's content into ``inspection``; BundleError naming the file and field."""
+    try:
+        if name == REFERENCE:
+            inspection.cloud = parse_ply(data)
+        elif name == REFERENCE_FRAME:
+            inspection.frame = parse_frame_npz(data)
+        elif name == PATH:
+            try:
+                text = data.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                raise BundleError(f"{where}: not UTF-8 text (byte {exc.start})") from None
+            inspection.path = path_from_csv(text, where=str(where))
+    except (PlyError, FrameFileError) as exc:
+        raise BundleError(f"{where}: {exc}") from None
 
-    Returns one problem per line (file and field named); empty when the bundle is sound.
-    """
+
+def _inspect(bundle_dir: Path) -> _Inspection:
+    """Read and check everything in ``bundle_dir`` (no recovery, no lock: the callers' part)."""
+    out = _Inspection()
+    mpath = bundle_dir / MANIFEST
+    try:
+        dir_fd = os.open(bundle_dir, os.O_RDONLY | os.O_DIRECTORY)
+    except FileNotFoundError:
+        out.problems.append(f"{bundle_dir}: bundle directory not found")
+        return out
+    except OSError as exc:
+        out.problems.append(f"{bundle_dir}: not a readable bundle directory: {exc.strerror}")
+        return out
+    try:
+        try:
+            out.manifest = _parse_manifest(_read_member(dir_fd, bundle_dir, MANIFEST, MAX_MANIFEST_BYTES), mpath)
+        except BundleError as exc:
+            out.problems.extend(str(exc).split("\n"))
+            return out
+        files = out.manifest.files
+        for required in REQUIRED_FILES:
+            if required not in files:
+                out.problems.append(f"{mpath}: files: {required} is not listed")
+        for name, entry in files.items():
+            where = bundle_dir / name
+            try:
+                data = _read_member(dir_fd, bundle_dir, name, DATA_FILES[name])
+                if hashlib.sha256(data).hexdigest() != entry.sha256:
+                    raise BundleError(f"{where}: sha256 does not match {MANIFEST} files.{name}.sha256 "
+                                      "(file corrupted or edited)")
+                _parse_member(name, data, where, out)
+            except BundleError as exc:
+                out.problems.extend(str(exc).split("\n"))
+        K = out.manifest.camera_intrinsics
+        if out.frame is not None and (out.frame.intrinsics.width, out.frame.intrinsics.height) != (K.width, K.height):
+            out.problems.append(f"{bundle_dir / REFERENCE_FRAME}: intrinsics: image {out.frame.intrinsics.width}x"
+                                f"{out.frame.intrinsics.height} differs from {MANIFEST} camera_intrinsics "
+                                f"{K.width}x{K.height}")
+    finally:
+        os.close(dir_fd)
+    return out
+
+
+_ONE_LINE = {c: f"\\x{c:02x}" if c < 256 else f"\\u{c:04x}" for c in [*range(32), 127, 0x85, 0x2028, 0x2029]}
+
+
+def _one_line(problem: str) -> str:
+    """A problem as one line, whatever the file contained (names and keys are echoed)."""
+    return problem.translate(_ONE_LINE)
+
+
+def _is_complete(bundle_dir: Path) -> bool:
+    return not _inspect(bundle_dir).problems
+
+
+def recover_bundle(bundle_dir: str | os.PathLike[str]) -> str:
+    """Repair what an interrupted save left (``bundle_swap.recover``): when ``bundle_dir`` is missing
+    and a complete copy of it was left beside it, move that back. Returns what was done ('' if
+    nothing); BundleError when a complete copy exists but cannot be moved back."""
     bundle_dir = Path(bundle_dir)
     try:
-        manifest = _read_manifest(bundle_dir)
+        return str(bundle_swap.recover(bundle_dir, _is_complete))
+    except OSError as exc:
+        raise BundleError(f"{bundle_dir}: missing; a complete copy left by an interrupted save could not be "
+                          f"moved back: {exc}") from None
+
+
+def _checked(bundle_dir: Path) -> _Inspection:
+    try:
+        recovered = recover_bundle(bundle_dir)
     except BundleError as exc:
-        return str(exc).splitlines()
-    problems = []
-    for required in (REFERENCE, PATH):
-        if required not in manifest.files:
-            problems.append(f"{bundle_dir / MANIFEST}: files: {required} is not listed")
-    for name, entry in manifest.files.items():
-        fpath = bundle_dir / name
-        if not fpath.is_file():
-            problems.append(f"{fpath}: missing (listed in {MANIFEST} files)")
-        elif sha256_file(fpath) != entry.sha256:
-            problems.append(f"{fpath}: sha256 does not match {MANIFEST} files.{name}.sha256 (file corrupted or edited)")
-    if not problems:
-        try:
-            path_from_csv((bundle_dir / PATH).read_text(), where=str(bundle_dir / PATH))
-        except BundleError as exc:
-            problems.append(str(exc))
-    return problems
+        return _Inspection(problems=[str(exc)])
+    with bundle_swap.reading(bundle_dir):
+        out = _inspect(bundle_dir)
+    if recovered and out.problems:
+        out.problems.append(f"{bundle_dir}: {recovered}")
+    if not os.path.lexists(bundle_dir):
+        out.problems.extend(f"{d}: left by an interrupted save, not a complete bundle (not restored)"
+                            for d in bundle_swap.leftovers(bundle_dir))
+    if not out.problems and out.manifest is not None and (out.cloud is None or out.path is None):
+        out.problems.append(f"{bundle_dir / MANIFEST}: files: the reference cloud or the path is missing")
+    out.problems = [_one_line(p) for p in out.problems]
+    return out
+
+
+def verify_bundle(bundle_dir: str | os.PathLike[str]) -> list[str]:
+    """Check manifest, checksums and the content of every file (numpy only, no open3d).
+
+    Returns one problem per line (file and field named); empty when the bundle is sound.
+    Repairs an interrupted save first (``recover_bundle``).
+    """
+    return _checked(Path(bundle_dir)).problems
 
 
 def load_bundle(bundle_dir: str | os.PathLike[str]) -> Bundle:
     """Load and verify a bundle; raises ``BundleError`` naming the file and field."""
-    bundle_dir = Path(bundle_dir)
-    problems = verify_bundle(bundle_dir)
-    if problems:
-        raise BundleError("\n".join(problems))
     import open3d as o3d
 
-    m = _read_manifest(bundle_dir)
-    ref_path = bundle_dir / REFERENCE
-    reference = o3d.io.read_point_cloud(str(ref_path), format="ply")
-    if not reference.has_points():
-        raise BundleError(f"{ref_path}: no points")
-    path = path_from_csv((bundle_dir / PATH).read_text(), where=str(bundle_dir / PATH))
-    frame = None
-    if REFERENCE_FRAME in m.files:
-        frame = read_reference_frame(bundle_dir / REFERENCE_FRAME)
+    bundle_dir = Path(bundle_dir)
+    got = _checked(bundle_dir)
+    if got.problems:
+        raise BundleError("\n".join(got.problems))
+    m, cloud = got.manifest, got.cloud
+    assert m is not None and cloud is not None and got.path is not None
+    reference = o3d.geometry.PointCloud()
+    reference.points = o3d.utility.Vector3dVector(cloud.points)
+    if cloud.colors is not None:
+        reference.colors = o3d.utility.Vector3dVector(cloud.colors)
+    if cloud.normals is not None:
+        reference.normals = o3d.utility.Vector3dVector(cloud.normals)
     return Bundle(
         task=m.task, robot_id=m.robot_id, arm_model=m.arm_model, created=m.created,
         T_map_mobile=np.asarray(m.T_map_mobile), sampling_q=np.asarray(m.sampling_pose.q),
         T_base_tcp_sampling=np.asarray(m.sampling_pose.T_base_tcp),
         T_tcp_camera=np.asarray(m.T_tcp_camera),
         intrinsics=Intrinsics(**m.camera_intrinsics.model_dump()),
-        reference=reference, path=path, reference_frame=frame, source_dir=bundle_dir.resolve(),
+        reference=reference, path=got.path, reference_frame=got.frame, source_dir=bundle_dir.resolve(),
         file_sha256={name: entry.sha256 for name, entry in m.files.items()},
     )
 
 
 def write_reference_frame(frame: RGBDFrame, path: Path) -> None:
     """Write the reference RGB-D frame as ``reference_rgbd.npz`` (uncompressed arrays)."""
-    frame.validate()
-    K = frame.intrinsics
     with open(path, "wb") as f:
-        np.savez(f, color=frame.color, depth=frame.depth,
-                 intrinsics=np.array([K.fx, K.fy, K.cx, K.cy, K.width, K.height], dtype=np.float64))
+        f.write(format_frame_npz(frame))
 
 
 def read_reference_frame(path: Path) -> RGBDFrame:
     """Read ``reference_rgbd.npz``; ``BundleError`` naming the file and field when malformed."""
     try:
-        with np.load(path, allow_pickle=False) as z:
-            color, depth, k = z["color"], z["depth"], z["intrinsics"]
-    except (OSError, ValueError, KeyError) as exc:
-        raise BundleError(f"{path}: not a reference frame: {exc}") from None
-    if k.shape != (6,):
-        raise BundleError(f"{path}: intrinsics: expected 6 numbers fx fy cx cy width height, got shape {k.shape}")
-    frame = RGBDFrame(color=color, depth=depth, intrinsics=Intrinsics(fx=float(k[0]), fy=float(k[1]), cx=float(k[2]),
-                                                                    cy=float(k[3]), width=int(k[4]), height=int(k[5])))
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise BundleError(f"{path}: cannot be read: {exc.strerror}") from None
     try:
-        frame.validate()
-    except ValueError as exc:
+        return parse_frame_npz(data)
+    except FrameFileError as exc:
         raise BundleError(f"{path}: {exc}") from None
-    return frame
 
 
 # ---------------------------------------------------------------- saving
 
-def save_bundle(bundle: Bundle, bundle_dir: str | os.PathLike[str]) -> Path:
-    """Write ``bundle`` to ``bundle_dir`` atomically (temporary sibling, then rename)."""
-    import open3d as o3d
+def _serialise(bundle: Bundle) -> dict[str, bytes]:
+    """The bytes of every file of ``bundle``, manifest last; ValueError when the bundle is unsound."""
+    ref = bundle.reference
+    if ref is None or not ref.has_points():
+        raise ValueError("bundle reference cloud is empty")
+    files = {
+        REFERENCE: format_ply(np.asarray(ref.points), np.asarray(ref.colors) if ref.has_colors() else None,
+                              np.asarray(ref.normals) if ref.has_normals() else None),
+        PATH: path_to_csv(bundle.path).encode(),
+    }
+    if bundle.reference_frame is not None:
+        files[REFERENCE_FRAME] = format_frame_npz(bundle.reference_frame)
+    manifest = {
+        "format_version": FORMAT_VERSION,
+        "task": bundle.task,
+        "robot_id": bundle.robot_id,
+        "arm_model": bundle.arm_model,
+        "created": bundle.created,
+        "T_map_mobile": np.asarray(bundle.T_map_mobile).tolist(),
+        "sampling_pose": {"q": np.asarray(bundle.sampling_q, dtype=float).tolist(),
+                          "T_base_tcp": np.asarray(bundle.T_base_tcp_sampling).tolist()},
+        "T_tcp_camera": np.asarray(bundle.T_tcp_camera).tolist(),
+        "camera_intrinsics": bundle.intrinsics.to_dict(),
+        "files": {name: {"sha256": hashlib.sha256(data).hexdigest()} for name, data in files.items()},
+    }
+    _Manifest.model_validate(manifest)  # never write a bundle we could not load
+    files[MANIFEST] = yaml.safe_dump(manifest, sort_keys=False).encode()
+    return files
 
+
+def save_bundle(bundle: Bundle, bundle_dir: str | os.PathLike[str]) -> Path:
+    """Write ``bundle`` to ``bundle_dir`` atomically and durably; returns the (absolute) directory.
+
+    Every file is written to a fresh hidden sibling and fsynced, the sibling is read back and
+    checked like a load, then swapped into place (``bundle_swap.install``); leftovers of an
+    earlier interrupted save are repaired or removed first. ValueError (nothing written) for
+    an unsound bundle; OSError when the disk fails, with the old bundle or the new one in place.
+    """
     bundle_dir = Path(bundle_dir).resolve()
     bundle_dir.parent.mkdir(parents=True, exist_ok=True)
-    if not bundle.reference.has_points():
-        raise ValueError("bundle reference cloud is empty")
-    tmp = Path(tempfile.mkdtemp(prefix=f".{bundle_dir.name}.tmp-", dir=bundle_dir.parent))
-    os.chmod(tmp, 0o755)
-    try:
-        ref_path = tmp / REFERENCE
-        if not o3d.io.write_point_cloud(str(ref_path), bundle.reference, write_ascii=False):
-            raise OSError(f"{ref_path}: open3d could not write the cloud")
-        (tmp / PATH).write_text(path_to_csv(bundle.path))
-        data_files = [REFERENCE, PATH]
-        if bundle.reference_frame is not None:
-            write_reference_frame(bundle.reference_frame, tmp / REFERENCE_FRAME)
-            data_files.append(REFERENCE_FRAME)
-        manifest = {
-            "format_version": FORMAT_VERSION,
-            "task": bundle.task,
-            "robot_id": bundle.robot_id,
-            "arm_model": bundle.arm_model,
-            "created": bundle.created,
-            "T_map_mobile": np.asarray(bundle.T_map_mobile).tolist(),
-            "sampling_pose": {"q": np.asarray(bundle.sampling_q, dtype=float).tolist(),
-                              "T_base_tcp": np.asarray(bundle.T_base_tcp_sampling).tolist()},
-            "T_tcp_camera": np.asarray(bundle.T_tcp_camera).tolist(),
-            "camera_intrinsics": bundle.intrinsics.to_dict(),
-            "files": {name: {"sha256": sha256_file(tmp / name)} for name in data_files},
-        }
-        _Manifest.model_validate(manifest)  # never write a bundle we could not load
-        (tmp / MANIFEST).write_text(yaml.safe_dump(manifest, sort_keys=False))
-        for f in tmp.iterdir():
-            with open(f, "rb") as fh:
-                os.fsync(fh.fileno())
-        old = None
-        if bundle_dir.exists():
-            old = bundle_dir.with_name(f".{bundle_dir.name}.old-{os.getpid()}")
-            os.rename(bundle_dir, old)
-        os.rename(tmp, bundle_dir)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    files = _serialise(bundle)
+    bundle_swap.recover(bundle_dir, _is_complete, clean=True)
+    staged = bundle_swap.staging_dir(bundle_dir)
+    with atomic.locked(staged, exclusive=True):        # marks it in use: no recovery touches it
+        try:
+            for name, data in files.items():
+                atomic.write_new_file(staged / name, data)
+            atomic.fsync_dir(staged)
+            problems = _inspect(staged).problems
+            if problems:
+                raise BundleError("the bundle written does not read back:\n" + "\n".join(problems))
+            bundle_swap.install(staged, bundle_dir)
+        except BaseException:
+            bundle_swap.abandon(staged, bundle_dir, _is_complete)
+            raise
+    with contextlib.suppress(OSError):                  # best effort: drop what earlier crashes left
+        bundle_swap.recover(bundle_dir, _is_complete, clean=True)
     return bundle_dir

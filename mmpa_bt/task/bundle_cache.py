@@ -15,6 +15,8 @@ import hashlib
 import io
 import os
 import tempfile
+import zipfile
+import zlib
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -63,8 +65,8 @@ def load_cached(path: Path, fingerprint: str) -> PreparedReference | None:
     try:
         with np.load(io.BytesIO(data), allow_pickle=False) as z:
             prep = PreparedReference.from_arrays({k: z[k] for k in z.files})
-    except (ValueError, OSError, KeyError):
-        return None
+    except (ValueError, OSError, KeyError, EOFError, TypeError, zipfile.BadZipFile, zlib.error, NotImplementedError):
+        return None                       # a damaged or foreign cache file is a miss, never trusted
     return prep if prep.fingerprint == fingerprint else None
 
 

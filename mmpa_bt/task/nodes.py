@@ -19,8 +19,10 @@ parameter model holds everything else. All parameter models forbid unknown keys,
 strict (a quoted ``"120"`` is not a number, ``true`` is not an integer), reject
 ``inf``/``nan`` and are frozen. Units are part of the names (``timeout_s``,
 ``translation_m``, ``rotation_deg``); ``speed_scale`` is a fraction of the robot's
-joint velocity and acceleration limits. ``describe()`` of a parameter model is the
-one-line summary that ``mmpa show`` prints beside the node type (e.g. ``x5``).
+joint velocity and acceleration limits. Bounds: ``retry`` runs its child at most
+``MAX_ATTEMPTS`` times and every ``timeout_s`` is at most ``MAX_TIMEOUT_S`` (24 h).
+``describe()`` of a parameter model is the one-line summary that ``mmpa show`` prints
+beside the node type (e.g. ``x5``).
 
 Adding a node type: a parameter model here (or beside the behaviour), the declaration
 on the behaviour class, and ``mmpa_bt.app.tree.register_behaviour(Cls)``::
@@ -41,7 +43,7 @@ import keyword
 import re
 from dataclasses import dataclass
 from enum import Enum
-from typing import Annotated
+from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
@@ -59,6 +61,16 @@ class NodeKind(str, Enum):
     def child_key(self) -> str | None:
         """The task-file key that holds this kind's children (None for leaves)."""
         return {NodeKind.COMPOSITE: "children", NodeKind.DECORATOR: "child"}.get(self)
+
+
+#: the most runs of a ``retry`` child (beta), and the longest timeout of any node (s, 24 h)
+MAX_ATTEMPTS = 100
+MAX_TIMEOUT_S = 86_400.0
+
+
+def _timeout(default_s: float) -> Any:
+    """A ``timeout_s`` field: seconds, > 0 and at most MAX_TIMEOUT_S."""
+    return Field(default=default_s, gt=0, le=MAX_TIMEOUT_S)
 
 
 #: Task-file keys that hold children; never parameter names.
@@ -139,7 +151,7 @@ class RetryParams(NodeParams):
     reason is not retryable (``mmpa_bt.reasons.is_retryable``) ends the retry at once.
     """
 
-    attempts: int = Field(ge=1)
+    attempts: int = Field(ge=1, le=MAX_ATTEMPTS)
 
     def describe(self) -> str:
         return f"x{self.attempts}"
@@ -148,7 +160,7 @@ class RetryParams(NodeParams):
 class NavigateParams(NodeParams):
     """``navigate``: drive the mobile base to the bundle's taught parking pose."""
 
-    timeout_s: float = Field(default=120.0, gt=0)
+    timeout_s: float = _timeout(120.0)
 
     def describe(self) -> str:
         return f"timeout {_fmt_num(self.timeout_s)} s"
@@ -181,7 +193,7 @@ class IPEParams(NodeParams):
         description="when the taught view does not recognise the scene (a base turned far), look again "
                     "from the sampling pose turned by each of these angles about the arm base's z axis (deg), "
                     "one per retry attempt; [] turns the search off")
-    timeout_s: float = Field(default=60.0, gt=0)
+    timeout_s: float = _timeout(60.0)
 
     @field_validator("search_yaw_deg")
     @classmethod
@@ -208,7 +220,7 @@ class PlanAndExecuteParams(NodeParams):
     """``plan_and_execute``: plan joint motion for the adapted path and execute it."""
 
     speed_scale: float = Field(default=0.5, gt=0, le=1)
-    timeout_s: float = Field(default=300.0, gt=0)
+    timeout_s: float = _timeout(300.0)
 
     def describe(self) -> str:
         return f"speed {_fmt_num(self.speed_scale)}, timeout {_fmt_num(self.timeout_s)} s"
@@ -217,7 +229,7 @@ class PlanAndExecuteParams(NodeParams):
 class StopArmParams(NodeParams):
     """``stop_arm``: stop any arm motion; succeeds once the arm reports standstill."""
 
-    timeout_s: float = Field(default=5.0, gt=0)
+    timeout_s: float = _timeout(5.0)
 
     def describe(self) -> str:
         return f"timeout {_fmt_num(self.timeout_s)} s"
@@ -228,7 +240,7 @@ class MoveNamedParams(NodeParams):
 
     pose: NamedPose
     speed_scale: float = Field(default=0.5, gt=0, le=1)
-    timeout_s: float = Field(default=60.0, gt=0)
+    timeout_s: float = _timeout(60.0)
 
     def describe(self) -> str:
         return f"pose {self.pose}, speed {_fmt_num(self.speed_scale)}, timeout {_fmt_num(self.timeout_s)} s"

@@ -20,21 +20,28 @@ accepted as shorthand for ``- adapt_path: {}``. Composites take ``children`` (a 
 at least one node), decorators one ``child`` node, leaves none.
 
 Parsing composes the YAML with ``yaml.SafeLoader`` (no Python objects are ever
-constructed) and keeps the line and column of every key and value. The whole file is
+constructed) and keeps the line and column of every key and value. Limits (a task file is
+written by hand, so anything near them is an attack or an accident): at most
+``MAX_TASK_FILE_BYTES`` (refused before reading), ``safe_yaml.MAX_DEPTH`` nested YAML
+collections (a tree level takes about three), integers that Python can read, and the bounds
+of the node schemas (``mmpa_bt.task.nodes``: retry attempts, timeouts). The whole file is
 checked and *every* problem is collected before anything is returned; each reads
 ``path:line:col: message`` with 1-based line and column. Rejected: tags other than
 the plain YAML scalars/collections (``!!python/object``, ``!!binary``, custom ``!tags``),
 aliases/anchors (``*ref``), merge keys (``<<``), duplicate keys and non-string keys.
+Every YAML error (syntax, a character YAML forbids, nesting, a value that cannot be read,
+text that is not UTF-8) is reported as ``path:line:col: message``.
 
 Public: :func:`load_task` (raises :class:`TaskFileError`) and :func:`validate_task`
 (returns the list of problems); both take the node types a tree may use as ``node_types``
 (name -> :class:`~mmpa_bt.task.nodes.NodeType`, in the order "known: ..." lists them).
-Imports only stdlib, yaml and pydantic.
+Imports only stdlib, yaml, pydantic and the bounded YAML loader (``mmpa_bt.task.safe_yaml``).
 """
 
 from __future__ import annotations
 
 import difflib
+import os
 import re
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -54,8 +61,19 @@ from mmpa_bt.task.nodes import (
     NodeType,
     named_pose_fields,
 )
+from mmpa_bt.task.safe_yaml import (
+    MAX_DEPTH,
+    FileLimitError,
+    LimitedLoader,
+    YamlLimitError,
+    error_position,
+    read_text_limited,
+    scalar_problem,
+)
 
 SUPPORTED_VERSION = 1
+#: a task file larger than this is refused unread (the example is 1 KiB; 256 KiB composes in ~2 s)
+MAX_TASK_FILE_BYTES = 256 * 1024
 TOP_LEVEL_KEYS: tuple[str, ...] = ("version", "task", "bundle", "tree")
 _TASK_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
@@ -84,9 +102,14 @@ class Problem:
     message: str
 
     def __str__(self) -> str:
+        message = self.message.translate(_ONE_LINE)   # one line, whatever the file contained
         if self.line is None:
-            return f"{self.file}: {self.message}"
-        return f"{self.file}:{self.line}:{self.col}: {self.message}"
+            return f"{self.file}: {message}"
+        return f"{self.file}:{self.line}:{self.col}: {message}"
+
+
+#: every character str.splitlines() breaks at (and DEL), written as an escape
+_ONE_LINE = {c: f"\\x{c:02x}" if c < 256 else f"\\u{c:04x}" for c in [*range(32), 127, 0x85, 0x2028, 0x2029]}
 
 
 class TaskFileError(TaskDefinitionError):
@@ -148,8 +171,8 @@ class TaskSpec:
 # ------------------------------------------------------------------------- YAML layer
 
 
-class _TaskLoader(yaml.SafeLoader):
-    """SafeLoader that records aliases instead of resolving them (no shared/cyclic nodes)."""
+class _TaskLoader(LimitedLoader):
+    """Depth-capped SafeLoader that records aliases instead of resolving them (no shared/cyclic nodes)."""
 
     def __init__(self, stream: str):
         super().__init__(stream)
@@ -160,7 +183,7 @@ class _TaskLoader(yaml.SafeLoader):
             event = self.get_event()
             self.alias_marks.append(event.start_mark)
             return ScalarNode(_NULL_TAG, "", event.start_mark, event.end_mark)
-        return super().compose_node(parent, index)  # type: ignore[arg-type]
+        return self._compose_bounded(parent, index)
 
 
 def _suggest(word: str, candidates: Sequence[str]) -> str:
@@ -218,13 +241,20 @@ class _Analysis:
         mark = node_or_mark.start_mark if isinstance(node_or_mark, Node) else node_or_mark
         self.problems.append(Problem(self.label, mark.line + 1, mark.column + 1, message))
 
-    # -- hygiene pass: tags, keys
+    # -- hygiene pass: tags, keys, values
     def check_hygiene(self, node: Node) -> None:
-        """Report disallowed tags, merge keys, non-string and duplicate keys, everywhere."""
+        """Report disallowed tags, unreadable values, merge keys, non-string and duplicate keys, everywhere."""
         if node.tag not in _ALLOWED_TAGS:
             tag = node.tag.replace(_YAML_TAG, "!!")
             self.add(node, f"tag '{tag}' is not allowed: task files use plain YAML values only")
             self._bad.add(id(node))
+            return
+        if isinstance(node, ScalarNode):
+            try:
+                self._constructor.construct_object(node)
+            except (ValueError, OverflowError) as exc:   # a 5000-digit integer, an impossible date
+                self.add(node, scalar_problem(node, exc))
+                self._bad.add(id(node))
             return
         if isinstance(node, SequenceNode):
             for item in node.value:
@@ -350,18 +380,25 @@ class _Analysis:
         if self.is_bad(value_node):
             return None
         value = self.to_python(value_node)
-        if not isinstance(value, str) or not value.strip():
+        if not isinstance(value, str) or not value.strip() or "\0" in value:
             self.add(value_node, "bundle must be a directory path (relative to the task "
                      f"file), got {_short(value)}")
             return None
         bundle_dir = (self.base_dir / value).resolve()
-        if not bundle_dir.exists():
+        # os.path.exists/isdir: False (not an exception) for a name too long for the system
+        if not os.path.exists(bundle_dir) and self.check_bundle is not None:
+            recovered = self.check_bundle(bundle_dir)   # may restore an interrupted bundle swap
+            if os.path.isdir(bundle_dir):
+                for message in recovered:
+                    self.add(value_node, f"bundle '{value}': {message}")
+                return bundle_dir
+        if not os.path.exists(bundle_dir):
             if self.require_bundle:
                 self.add(value_node, f"bundle directory '{value}' not found ({bundle_dir}); "
                          "teach the task first (mmpa teach) or fix the path")
                 return None
             return bundle_dir
-        if not bundle_dir.is_dir():
+        if not os.path.isdir(bundle_dir):
             self.add(value_node, f"bundle '{value}' is not a directory ({bundle_dir})")
             return None
         if self.check_bundle is not None:
@@ -668,21 +705,26 @@ def _analyse(
     label = str(path)
     file_path = Path(path)
     try:
-        text = file_path.read_text(encoding="utf-8")
+        text = read_text_limited(file_path, MAX_TASK_FILE_BYTES)
     except FileNotFoundError:
         return _Outcome(None, [Problem(label, None, None, "no such task file")])
     except IsADirectoryError:
         return _Outcome(None, [Problem(label, None, None, "is a directory, not a task file")])
-    except UnicodeDecodeError as exc:
-        return _Outcome(None, [Problem(label, None, None, f"not UTF-8 text ({exc.reason})")])
+    except FileLimitError as exc:
+        return _Outcome(None, [Problem(label, exc.line, exc.col, f"task file {exc.message}")])
     except OSError as exc:
         return _Outcome(None, [Problem(label, None, None, f"cannot read: {exc.strerror}")])
 
     analysis = _Analysis(label, file_path.resolve().parent, node_types, named_poses, check_bundle,
                          require_bundle)
-    loader = _TaskLoader(text)
+    loader: _TaskLoader | None = None
     try:
+        loader = _TaskLoader(text)          # checks the characters first (ReaderError)
         root = loader.get_single_node()
+    except YamlLimitError as exc:
+        analysis.add(exc.problem_mark, f"{exc.problem}: a task file nests at most {MAX_DEPTH} YAML collections "
+                     f"(a tree level takes about 3)")
+        return _Outcome(None, analysis.problems)
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         message = f"YAML syntax error: {exc.problem or exc.context}"
@@ -690,11 +732,17 @@ def _analyse(
             message += f" ({exc.context} at line {exc.context_mark.line + 1})"
         analysis.add(mark, message)
         return _Outcome(None, analysis.problems)
-    except yaml.YAMLError as exc:
-        analysis.add(None, f"YAML error: {exc}")
+    except yaml.YAMLError as exc:          # a character YAML does not allow (ReaderError)
+        where = error_position(exc, text)
+        if isinstance(exc, yaml.reader.ReaderError) and isinstance(exc.character, int):
+            reason = f"character #x{exc.character:04x} is not allowed ({exc.reason})"
+        else:
+            reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        analysis.problems.append(Problem(label, *(where or (None, None)), f"YAML error: {reason}"))
         return _Outcome(None, analysis.problems)
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
     for mark in loader.alias_marks:
         analysis.add(mark, "aliases ('*name') are not supported in task files: write the "
                      "values out")

@@ -71,3 +71,32 @@ def make_bundle(kinematics=None, path_samples: int = 12) -> Bundle:
     return Bundle(task="open_valve", robot_id="fake", arm_model="ur5e", created="2024-01-01T00:00:00Z",
                   T_map_mobile=np.eye(4), sampling_q=np.asarray(sampling_q), T_base_tcp_sampling=T_base_tcp_sampling,
                   T_tcp_camera=T_TCP_CAMERA.copy(), intrinsics=CAMERA_INTRINSICS, reference=None, path=path)
+
+
+def make_small_bundle(points: int = 400, with_frame: bool = True, seed: int = 0, task: str = "small") -> Bundle:
+    """A complete bundle that is cheap to save and load (no simulator, no IK): a random coloured cloud
+    of ``points`` points 0.4..0.8 m in front of the camera, a 12-sample path with joints, and (with
+    ``with_frame``) a 16x12 reference RGB-D frame. For tests of the bundle files themselves."""
+    import open3d as o3d
+
+    from mmpa_bt.geometry import T_from_xyzrpy
+    from mmpa_bt.rgbd import RGBDFrame
+
+    rng = np.random.default_rng(seed)
+    cloud = o3d.geometry.PointCloud()
+    cloud.points = o3d.utility.Vector3dVector(rng.uniform(-0.2, 0.2, (points, 3)) + [0.0, 0.0, 0.6])
+    cloud.colors = o3d.utility.Vector3dVector(rng.uniform(0.0, 1.0, (points, 3)))
+    n = 12
+    T = np.stack([T_from_xyzrpy([0.5, 0.01 * i, 0.2, 0.0, 90.0, 3.0 * i]) for i in range(n)])
+    path = TaughtPath(t=np.arange(n) * 0.05, T_base_tcp=T, q=rng.uniform(-1.0, 1.0, (n, 6)),
+                      events=["close" if i == 3 else "" for i in range(n)])
+    K = Intrinsics(fx=12.0, fy=12.0, cx=7.5, cy=5.5, width=16, height=12)
+    frame = None
+    if with_frame:
+        depth = rng.uniform(0.4, 0.8, (12, 16)).astype(np.float32)
+        depth[0, :3] = 0.0                                  # no reading
+        frame = RGBDFrame(color=rng.integers(0, 256, (12, 16, 3), dtype=np.uint8), depth=depth, intrinsics=K)
+    return Bundle(task=task, robot_id="fake", arm_model="ur5e", created="2024-01-01T00:00:00+00:00",
+                  T_map_mobile=T_from_xyzrpy([1.0, 2.0, 0.0, 0.0, 0.0, 30.0]), sampling_q=np.zeros(6),
+                  T_base_tcp_sampling=T_from_xyzrpy([0.3, 0.0, 0.4, 180.0, 0.0, 0.0]),
+                  T_tcp_camera=T_TCP_CAMERA.copy(), intrinsics=K, reference=cloud, path=path, reference_frame=frame)

@@ -97,3 +97,37 @@ def test_wrong_version(tmp_path: Path) -> None:
     (d / "bundle.yaml").write_text(yaml.safe_dump(m))
     with pytest.raises(BundleError, match="format_version"):
         load_bundle(d)
+
+
+def test_the_reference_file_is_a_ply_that_open3d_reads_alike(tmp_path: Path) -> None:
+    b = _bundle()
+    d = save_bundle(b, tmp_path / "t.bundle")
+    cloud = o3d.io.read_point_cloud(str(d / "reference.ply"), format="ply")
+    assert np.array_equal(np.asarray(cloud.points), np.asarray(b.reference.points))
+    assert np.allclose(np.asarray(cloud.colors), np.asarray(b.reference.colors), atol=0.5 / 255)
+    assert np.array_equal(np.asarray(cloud.colors), np.asarray(load_bundle(d).reference.colors))
+
+
+def test_every_file_and_the_directory_are_fsynced(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import os
+
+    synced: list[str] = []
+    real = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: (synced.append(os.readlink(f"/proc/self/fd/{fd}")), real(fd))[1])
+    d = save_bundle(_bundle(), tmp_path / "t.bundle")
+    names = {Path(p).name for p in synced}
+    assert {"reference.ply", "path.csv", "bundle.yaml", tmp_path.name} <= names
+    assert any(Path(p).name.startswith(".t.bundle.new-") for p in synced)      # the new directory itself
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t.bundle"] and verify_bundle(d) == []
+
+
+def test_a_forged_cache_file_with_a_matching_checksum_is_a_miss(tmp_path: Path) -> None:
+    import hashlib
+
+    from mmpa_bt.task.bundle_cache import load_cached
+
+    path = tmp_path / "prepared-x.npz"
+    for junk in (b"PK\x03\x04 not a zip", b"", b"\x93NUMPY junk"):
+        path.write_bytes(junk)
+        path.with_name(path.name + ".sha256").write_text(hashlib.sha256(junk).hexdigest() + "\n")
+        assert load_cached(path, "any") is None

@@ -146,7 +146,8 @@ def test_no_image_without_colours_or_points():
 
 
 def test_rendering_300k_points_is_fast():
-    """Vectorised: well under 0.1 s of CPU for 300k points (measured about 0.04 s on a loaded core)."""
+    """Vectorised, not a per-point loop (a Python loop over 300k points takes seconds): measured
+    0.04 s of CPU on a quiet core and 0.14 s while the machine was loaded, so the bound is 0.5 s."""
     rng = np.random.default_rng(0)
     pts, cols = frame_points(_frame())
     pick = rng.choice(len(pts), 300_000, replace=False)
@@ -156,7 +157,7 @@ def test_rendering_300k_points_is_fast():
         t0 = time.process_time()
         assert render_cloud(pts, cols) is not None
         best = min(best, time.process_time() - t0)
-    assert best < 0.1, best
+    assert best < 0.5, best
 
 
 # ----------------------------------------------------------------------------- wiring

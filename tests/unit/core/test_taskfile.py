@@ -575,3 +575,21 @@ def test_node_spec_walk_order(tmp_path: Path) -> None:
     """))
     assert isinstance(spec.tree, NodeSpec)
     assert [n.type for n in spec.tree.walk()] == ["sequence", "retry", "ipe", "fail"]
+
+
+def test_a_missing_bundle_is_given_to_check_bundle_which_may_restore_it(tmp_path: Path) -> None:
+    """An interrupted bundle swap is repaired by the bundle check (verify_bundle): the task file
+    is then valid, with the bundle's own problems reported at the bundle line."""
+    path = write(tmp_path, HEADER + "  fail: {}\n", bundle=False)
+    seen: list[Path] = []
+
+    def restoring_check(bundle_dir: Path) -> list[str]:
+        seen.append(bundle_dir)
+        bundle_dir.mkdir(exist_ok=True)
+        return []
+
+    assert validate_task(path, check_bundle=restoring_check) == []
+    assert seen == [(tmp_path / "t.bundle").resolve()]          # checked once, after it was restored
+    (tmp_path / "t.bundle").rmdir()
+    problem = only(validate_task(path, check_bundle=lambda d: [f"{d}: bundle directory not found"]))
+    assert at(problem) == (3, 9) and "bundle directory 't.bundle' not found" in problem.message
