@@ -149,7 +149,7 @@ def check_bad_files(task: Path, out: Path) -> list[Check]:
 
 def check_bundle_swap(task: Path, out: Path) -> list[Check]:
     """A failure injected at every step of the bundle swap leaves a complete bundle at the task's path."""
-    from mmpa_bt.task.bundle_swap import swap_failure_trials
+    from mmpa_bt.task.swap_trials import swap_failure_trials
 
     trials = swap_failure_trials(_copy_task(task, out / "swap"))
     bad = [t for t in trials if not t.complete]

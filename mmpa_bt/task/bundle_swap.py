@@ -32,7 +32,7 @@ from pathlib import Path
 
 from mmpa_bt.task import atomic
 
-__all__ = ["staging_dir", "leftovers", "install", "recover", "abandon", "reading", "Recovered", "swap_failure_trials"]
+__all__ = ["staging_dir", "leftovers", "install", "recover", "abandon", "reading", "Recovered"]
 
 _NEW, _OLD = ".new-", ".old-"
 
@@ -150,9 +150,3 @@ def reading(target: Path) -> Iterator[None]:
     finally:
         lock.__exit__(None, None, None)
 
-
-def swap_failure_trials(task_file: Path) -> list:
-    """A save of ``task_file``'s bundle interrupted at every step; see :mod:`mmpa_bt.task.swap_trials`."""
-    from mmpa_bt.task.swap_trials import swap_failure_trials as trials
-
-    return trials(task_file)

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mmpa_bt.task import atomic, bundle_swap
+from mmpa_bt.task import atomic, bundle_swap, swap_trials
 from mmpa_bt.task.bundle import BundleError, load_bundle, save_bundle, verify_bundle
 from tests.fakes.fake_bundle import make_small_bundle
 
@@ -216,7 +216,7 @@ def test_the_bench_trials_interrupt_every_step_in_both_modes(tmp_path: Path) -> 
     target = save_bundle(OLD, tmp_path / "t.bundle")
     task = tmp_path / "t.yaml"
     task.write_text("version: 1\ntask: t\nbundle: t.bundle\ntree:\n  fail: {}\n")
-    trials = bundle_swap.swap_failure_trials(task)
+    trials = swap_trials.swap_failure_trials(task)
     assert {(t.mode, t.kind) for t in trials} == {(m, k) for m in ("exchange", "two-renames")
                                                   for k in ("failure", "crash")}
     assert all(t.complete for t in trials), [t for t in trials if not t.complete]
