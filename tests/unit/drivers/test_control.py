@@ -131,6 +131,9 @@ def test_nobody_in_control_refuses_motion(robot, runner_cfg):
 
 def test_claim_needs_the_sessions_own_token(robot, sessions):
     _, client = sessions
+    # the driver's token is declared after its queryables: once seen here, claim is served
+    with bus.LivelinessWatcher(client, protocol.alive_pattern(ROBOT, "arm")) as arm_token:
+        assert arm_token.wait_alive(5.0)
     with pytest.raises(DriverError) as e:
         bus.request(client, protocol.key(ROBOT, "arm", "claim"),
                     {"session": "feedc0de", "claim_id": "x1"}, timeout_s=5.0)
