@@ -336,8 +336,8 @@ def summary_table(results: dict[str, Any], paper: dict[str, Any]):
 
     if results.get("sites"):
         sites = list(results["sites"])
-        t = Table(title="mmpa bench paper: ours | paper (Tables 'The error of IPE's estimation', "
-                        "'Initial Parking Pose Accuracy', Section 'Executed Path's Accuracy')")
+        t = Table(title=f"mmpa bench paper, seed {results.get('seed')}: ours | paper (Tables 'The error of IPE's "
+                        "estimation', 'Initial Parking Pose Accuracy', Section 'Executed Path's Accuracy')")
         t.add_column("figure")
         for s in sites:
             t.add_column(f"{SITE_TITLES[s]} ours", justify="right")
@@ -361,9 +361,14 @@ def summary_table(results: dict[str, Any], paper: dict[str, Any]):
                 cells += [fmt(None if v is None else v * scale, digits),
                           "-" if pkey is None else fmt(None if pv is None else pv * scale, digits)]
             t.add_row(*cells)
+        cells = ["suc 95 % (Wilson)"]
+        for s in sites:
+            ci = results["sites"][s].get("suc_wilson95")
+            cells += ["-" if ci is None else f"{ci[0]:.3f}-{ci[1]:.3f}", "-"]
+        t.add_row(*cells)
         return t
     abl = results["ablation"]
-    t = Table(title=f"mmpa bench paper --ablation {abl['kind']}: ours | paper (Appendix A)")
+    t = Table(title=f"mmpa bench paper --ablation {abl['kind']}, seed {results.get('seed')}: ours | paper (Appendix A)")
     t.add_column("variant")
     for c in ("suc", "L_mean", "E_R mean", "E_t mean (mm)", "path max (mm)"):
         t.add_column(f"{c} ours", justify="right")

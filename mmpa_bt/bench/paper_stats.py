@@ -59,6 +59,16 @@ def per_iteration(trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def wilson95(successes: int, n: int) -> list[float] | None:
+    """The 95 % Wilson score interval ``[low, high]`` of a success rate (scipy's binomtest); None for n = 0."""
+    from scipy.stats import binomtest
+
+    if n <= 0:
+        return None
+    ci = binomtest(int(successes), int(n)).proportion_ci(confidence_level=0.95, method="wilson")
+    return [float(ci.low), float(ci.high)]
+
+
 def site_figures(trials: list[dict[str, Any]]) -> dict[str, Any]:
     """The results.json figures of one site (or one ablation variant) from its trial records."""
     n = len(trials)
@@ -76,6 +86,7 @@ def site_figures(trials: list[dict[str, Any]]) -> dict[str, Any]:
     out: dict[str, Any] = {
         "trials": n,
         "suc": (len(ok) / n) if n else None,
+        "suc_wilson95": wilson95(len(ok), n),
         "L_mean": float(np.mean(L)) if L else None,
         "L_histogram": {str(k): L.count(k) for k in sorted(set(L))},
         "E_R_mean": er_m, "E_R_std": er_s,
@@ -100,7 +111,8 @@ def site_figures(trials: list[dict[str, Any]]) -> dict[str, Any]:
             ok_b = [r for r in recs if r["success"]]
             b_er, _ = _mean_std([r["E_R"] for r in ok_b if r.get("E_R") is not None])
             b_et, _ = _mean_std([r["E_t"] for r in ok_b if r.get("E_t") is not None])
-            out["baselines"][name] = {"suc": len(ok_b) / n, "path_error_mm": path_error_figures(recs),
+            out["baselines"][name] = {"suc": len(ok_b) / n, "suc_wilson95": wilson95(len(ok_b), n),
+                                      "path_error_mm": path_error_figures(recs),
                                       "E_R_mean": b_er, "E_t_mean": b_et, "failures": _failures(recs)}
     return out
 
