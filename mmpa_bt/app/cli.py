@@ -254,15 +254,11 @@ def sim(world: Path | None = typer.Option(None, "--world", help="world config YA
 
     from pydantic import ValidationError
 
-    from drivers.bus.serve import serve_drivers
     from drivers.bus.session import BusConfig
-    from drivers.sim.arm import SimArm
-    from drivers.sim.base import SimBase
-    from drivers.sim.camera import SimCamera
     from drivers.sim.config import load_world_config
     from drivers.sim.world import SimWorld
     from mmpa_bt.app.bus_profile import bus_config_for
-    from mmpa_bt.app.connection import sim_services
+    from mmpa_bt.app.connection import serve_sim_robot
 
     try:
         if robot is not None:
@@ -283,9 +279,7 @@ def sim(world: Path | None = typer.Option(None, "--world", help="world config YA
     w = SimWorld(wcfg)
     _install_sigint_as_keyboard_interrupt()
     deadman_s = deadman_ms / 1000.0
-    with _open_or_exit(bus_cfg) as session, serve_drivers(
-            session, wcfg.robot_id, arm=SimArm(w), base=SimBase(w), extra=sim_services(w), deadman_s=deadman_s), \
-            serve_drivers(session, wcfg.robot_id, camera=SimCamera(w)):
+    with _open_or_exit(bus_cfg) as session, serve_sim_robot(session, wcfg.robot_id, w, deadman_s=deadman_s):
         print(f"simulated robot {wcfg.robot_id!r} served on {where}; Ctrl-C to stop", flush=True)
         try:
             threading.Event().wait()

@@ -99,6 +99,21 @@ def sim_services(world) -> dict[str, Any]:
 
 
 @contextmanager
+def serve_sim_robot(session, robot_id: str, world, deadman_s: float | None = None) -> Iterator[None]:
+    """Serve the simulated arm, base, truth and fault injection, and (on a server of its own, so
+    that a render never holds up arm calls) the camera of ``world`` on ``session`` until exit."""
+    from drivers.bus.serve import serve_drivers
+    from drivers.sim.arm import SimArm
+    from drivers.sim.base import SimBase
+    from drivers.sim.camera import SimCamera
+
+    timing = {} if deadman_s is None else {"deadman_s": deadman_s}
+    with serve_drivers(session, robot_id, arm=SimArm(world), base=SimBase(world), extra=sim_services(world), **timing), \
+            serve_drivers(session, robot_id, camera=SimCamera(world)):
+        yield
+
+
+@contextmanager
 def connect_robot(cfg: RobotConfig, sim: SimOptions | None = None) -> Iterator[RobotConnection]:
     """Reach the robot's drivers (in simulation start them first) and claim control of the
     arm and the base. Everything is released and closed on exit. Raises
@@ -107,7 +122,6 @@ def connect_robot(cfg: RobotConfig, sim: SimOptions | None = None) -> Iterator[R
     from drivers.bus import messages as protocol
     from drivers.bus.client import connect_clients
     from drivers.bus.control import claim_control
-    from drivers.bus.serve import serve_drivers
     from drivers.bus.session import open_loopback_pair, open_session
 
     timeout_s = cfg.request_timeout_s
@@ -115,15 +129,8 @@ def connect_robot(cfg: RobotConfig, sim: SimOptions | None = None) -> Iterator[R
         world = None
         if cfg.kind == "sim":
             world = _sim_world(cfg, sim or SimOptions())
-            from drivers.sim.arm import SimArm
-            from drivers.sim.base import SimBase
-            from drivers.sim.camera import SimCamera
-
             server, session = stack.enter_context(open_loopback_pair())
-            # the camera is served on its own so that a render never holds up arm calls
-            stack.enter_context(serve_drivers(
-                server, cfg.robot_id, arm=SimArm(world), base=SimBase(world), extra=sim_services(world)))
-            stack.enter_context(serve_drivers(server, cfg.robot_id, camera=SimCamera(world)))
+            stack.enter_context(serve_sim_robot(server, cfg.robot_id, world))
         else:
             from mmpa_bt.app.bus_profile import bus_config_for
 

@@ -307,12 +307,8 @@ def check_loopback_conflict() -> list[Check]:
     impostor arm beside the simulated one gives DRIVER_CONFLICT, and the arm does not move on its word."""
     from drivers.bus.client import connect_clients
     from drivers.bus.control import claim_control
-    from drivers.bus.serve import serve_drivers
     from drivers.bus.session import open_session
-    from drivers.sim.arm import SimArm
-    from drivers.sim.base import SimBase
-    from drivers.sim.camera import SimCamera
-    from mmpa_bt.app.connection import SimOptions, _sim_world, sim_services
+    from mmpa_bt.app.connection import SimOptions, _sim_world, serve_sim_robot
     from mmpa_bt.robot_config import load_robot_config
 
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
@@ -324,8 +320,7 @@ def check_loopback_conflict() -> list[Check]:
     world = _sim_world(load_robot_config(), SimOptions(seed=0))
     with open_session(BusConfig(mode="router", listen=[endpoint], connect=[], scouting_delay_ms=0)), \
             open_session(client()) as drivers, open_session(client()) as runner, open_session(client()) as stranger, \
-            serve_drivers(drivers, ROBOT_ID, arm=SimArm(world), base=SimBase(world), extra=sim_services(world)), \
-            serve_drivers(drivers, ROBOT_ID, camera=SimCamera(world)):
+            serve_sim_robot(drivers, ROBOT_ID, world):
         clients = connect_clients(runner, ROBOT_ID, timeout_s=3.0)
         try:
             missing = clients.wait_alive(10.0)

@@ -64,19 +64,14 @@ class Stack:
 
 @pytest.fixture(scope="module")
 def stack(certs_dir):
-    from drivers.bus.serve import serve_drivers
-    from drivers.sim.arm import SimArm
-    from drivers.sim.base import SimBase
-    from drivers.sim.camera import SimCamera
-    from mmpa_bt.app.connection import SimOptions, _sim_world, sim_services
+    from mmpa_bt.app.connection import SimOptions, _sim_world, serve_sim_robot
 
     st = Stack(certs_dir)
     router = open_raw(BusConfig(settings=st.profile.zenoh_settings("router"), secure=True, scouting_delay_ms=0))
     try:
         world = _sim_world(load_robot_config(), SimOptions(seed=0))
         sim = st.open("sim", role_check=True)
-        with serve_drivers(sim, ROBOT, arm=SimArm(world), base=SimBase(world), extra=sim_services(world)), \
-                serve_drivers(sim, ROBOT, camera=SimCamera(world)):
+        with serve_sim_robot(sim, ROBOT, world):
             st.world = world
             st.sim_zid = str(sim.zid())
             yield st
