@@ -158,6 +158,20 @@ class RegistrationConfig(BaseModel):
         0.04, gt=0, description="a predicted translation bound (E_t of T_target_source, m) above this -> "
                                 "failed ('uncertain'): 20 % under the 5 cm that counts as a wrong estimate")
     max_error_R: float = Field(0.08, gt=0, description="the same for rotation (E_R, 0.1 counts as wrong)")
+    # when the image estimate and FGR + ICP disagree so much that the bound refuses, the target's own
+    # image may still tell which is right (mmpa_bt.registration.reprojection). Fitted on fr3/teddy: the
+    # right estimate's correlation was higher by 0.06-0.13 on the six refused pairs (half the smallest
+    # gap); checked on fr1/desk, fr1/plant and the simulated suites, which were not used to fit it
+    arbitration_min_correlation_gain: float = Field(
+        0.03, gt=0, description="of two disagreeing estimates, one wins when its intensity correlation in the "
+                                "target's image is higher by at least this ...")
+    arbitration_max_agreement_loss: float = Field(
+        0.02, ge=0, description="... and its depth agreement there lower by at most this; the loser's "
+                                "disagreement then no longer counts in the bound")
+    reprojection_view_width: int = Field(320, gt=0, description="the target's image for the check above is "
+                                                                 "downsampled to at most this width (pixels)")
+    reprojection_max_points: int = Field(20000, gt=0, description="source points projected for the check "
+                                                                   "(seeded sample)")
     seed: int = 0
 
     @model_validator(mode="after")

@@ -120,7 +120,7 @@ def small_correction(T_guess: np.ndarray | None, T: np.ndarray, cfg: Registratio
     return rotation_angle_deg(D) < cfg.cross_check_min_deg and translation_norm(D) < cfg.cross_check_min_m
 
 
-def cross_check(candidates: dict[Candidate, Scored], methods: GlobalMethods, planar: bool) -> np.ndarray | None:
+def cross_check(candidates: dict[Candidate, Scored], methods: GlobalMethods, planar: bool) -> Refined | None:
     """The image stage's estimate (run now unless run already), refined through the levels, or
     None when it finds none or ICP fails: a second, independent estimate of the pose.
 
@@ -134,6 +134,6 @@ def cross_check(candidates: dict[Candidate, Scored], methods: GlobalMethods, pla
             return None
         candidates[IMAGE] = got
     try:
-        return refine_levels(candidates[IMAGE].T, src, ref, cfg, planar=planar, flat_from_image=planar).T
+        return refine_levels(candidates[IMAGE].T, src, ref, cfg, planar=planar, flat_from_image=planar)
     except RuntimeError:
         return None

@@ -53,7 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from mmpa_bt.registration.candidate import INIT, Candidate, Method, Scored
+from mmpa_bt.registration.candidate import INIT, Candidate, Method, Refined, Scored
 from mmpa_bt.registration.config import RegistrationConfig, config_or_default
 from mmpa_bt.registration.corroborate import corroborate, cross_check, small_correction
 from mmpa_bt.registration.global_stage import (
@@ -64,14 +64,18 @@ from mmpa_bt.registration.global_stage import (
     needs_global,
 )
 from mmpa_bt.registration.measure import Measurer
+from mmpa_bt.registration.prepare import PreparedReference
 from mmpa_bt.registration.refine import refine_levels
+from mmpa_bt.registration.reprojection import arbitrate, reprojection_score
 from mmpa_bt.registration.result import STAGES, RegistrationResult, StageFailed
 from mmpa_bt.registration.source import (
+    Source,
     check_enough_points,
     check_frames,
     check_init,
     check_inputs,
     preprocess_source,
+    sample_cloud,
     target_reference,
 )
 from mmpa_bt.registration.verdict import verdict
@@ -180,13 +184,39 @@ def _register(run: _Run, source: Any, target: Any, T_init: np.ndarray | None,
     run.fields["used_global"] = chosen.method is not Method.INIT
     run.fields["global_method"] = None if chosen.method is Method.INIT else chosen.method.value
 
-    cross = None
+    image = None
     if (methods.image_ok and chosen.method is not Method.IMAGE and "image" not in run.fields.get("corroborated_by", [])
             and not small_correction(T_init, refined.T, cfg)):
         with run.stage("verdict"):
-            T_image = cross_check(candidates, methods, planar)
-        cross = None if T_image is None else ("image", T_image)
+            image = cross_check(candidates, methods, planar)
     with run.stage("verdict"):
-        judged = verdict(refined.T, chosen.method, src, ref, cfg, measurer, planar=planar,
-                         image_ok=methods.image_ok, cross=cross)
+        judge = lambda T, method, cross=None: verdict(T, method, src, ref, cfg, measurer, planar=planar,  # noqa: E731
+                                                     image_ok=methods.image_ok, cross=cross)
+        judged = judge(refined.T, chosen.method, None if image is None else ("image", image.T))
+        if image is not None and judged.uncertainty is not None and judged.failure is not None:
+            decided = _arbitrate(run, src, ref, cfg, (chosen.method, refined), (Method.IMAGE, image))
+            if decided is not None:
+                (method, refined), lost = decided
+                run.fields["global_method"] = method.value
+                judged = judge(refined.T, method)
+                if judged.failure is not None:
+                    judged.failure += f" (chosen over the {lost.value} estimate by the target's image)"
     return run.result(refined.T, judged.failure, information=refined.information, **judged.result_fields())
+
+
+def _arbitrate(run: _Run, src: Source, ref: PreparedReference, cfg: RegistrationConfig,
+               *estimates: tuple[Method, Refined]) -> tuple[tuple[Method, Refined], Method] | None:
+    """Two refined estimates that disagree beyond the bound, scored in the target's own image
+    (:mod:`.reprojection`): ((method, estimate) of the winner, the loser's method), or None when
+    the reference has no image or the data prefer neither. The scores go to ``arbitration``."""
+    if ref.view is None or src.cloud.colors is None:
+        return None
+    points, intensity = sample_cloud(src, cfg)
+    scores = [reprojection_score(points, intensity, r.T, ref.view, cfg, ref.fine.voxel_m) for _, r in estimates]
+    winner = arbitrate(scores[0], scores[1], cfg)
+    run.fields["arbitration"] = {
+        "methods": [m.value for m, _ in estimates], "winner": None if winner is None else estimates[winner][0].value,
+        "agreement": [s.agreement for s in scores], "correlation": [s.correlation for s in scores]}
+    if winner is None:
+        return None
+    return estimates[winner], estimates[1 - winner][0]

@@ -31,6 +31,7 @@ import numpy as np
 from mmpa_bt.registration.cloud_image import render_cloud
 from mmpa_bt.registration.config import RegistrationConfig
 from mmpa_bt.registration.image import ImageFeatures, extract_image_features
+from mmpa_bt.registration.reprojection import ReprojectionView, view_of_frame
 from mmpa_bt.rgbd import RGBDFrame, frame_points
 
 __all__ = ["Level", "PreparedReference", "CleanCloud", "as_points", "clean_cloud", "derive_voxel_m",
@@ -39,7 +40,7 @@ __all__ = ["Level", "PreparedReference", "CleanCloud", "as_points", "clean_cloud
 
 #: bump when the prepared content changes meaning (invalidates on-disk caches);
 #: 2: image features of a coloured cloud (rendered) and the intrinsics of the features' image
-PREPARE_VERSION = 2
+PREPARE_VERSION = 3
 
 
 @dataclass
@@ -105,6 +106,7 @@ class PreparedReference:
     fingerprint: str
     planarity: float = 0.0
     seconds: float = 0.0
+    view: ReprojectionView | None = None
     _o3d_global: Any = field(default=None, repr=False)
 
     @property
@@ -133,6 +135,7 @@ class PreparedReference:
                 "colored": self.colored, "n_points": self.n_points, "fingerprint": self.fingerprint,
                 "planarity": self.planarity,
                 "n_levels": len(self.levels), "has_image": self.image is not None,
+                "has_view": self.view is not None,
             }).encode(), dtype=np.uint8),
             "fpfh": self.fpfh.astype(np.float32),
         }
@@ -145,6 +148,9 @@ class PreparedReference:
         if self.image is not None:
             for k, v in self.image.to_arrays().items():
                 out[f"image.{k}"] = v
+        if self.view is not None:
+            for k, v in self.view.to_arrays().items():
+                out[f"view.{k}"] = v
         return out
 
     @classmethod
@@ -166,10 +172,14 @@ class PreparedReference:
             if meta["has_image"]:
                 image = ImageFeatures.from_arrays({k[len("image."):]: v for k, v in arrays.items()
                                                    if k.startswith("image.")})
+            view = None
+            if meta.get("has_view"):
+                view = ReprojectionView.from_arrays({k[len("view."):]: v for k, v in arrays.items()
+                                                     if k.startswith("view.")})
             return cls(voxel_m=float(meta["voxel_m"]), median_depth_m=float(meta["median_depth_m"]), levels=levels,
                        global_level=level("global"), fpfh=np.asarray(arrays["fpfh"], dtype=np.float64), image=image,
                        colored=bool(meta["colored"]), n_points=int(meta["n_points"]),
-                       fingerprint=str(meta["fingerprint"]), planarity=float(meta["planarity"]))
+                       fingerprint=str(meta["fingerprint"]), planarity=float(meta["planarity"]), view=view)
         except (KeyError, TypeError, AttributeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise ValueError(f"not a prepared reference: {exc!r}") from None
 
@@ -330,7 +340,7 @@ def config_fingerprint(cfg: RegistrationConfig) -> str:
     keys = ("max_depth_m", "min_points", "voxel_m", "voxel_per_depth", "min_spacing_factor", "level_factors",
             "global_voxel_factor",
             "normal_radius_factor", "normal_max_nn", "fpfh_radius_factor", "fpfh_max_nn", "colored",
-            "image_features", "orb_features", "seed")
+            "image_features", "orb_features", "seed", "reprojection_view_width")
     blob = json.dumps({k: getattr(cfg, k) for k in keys} | {"version": PREPARE_VERSION}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -366,12 +376,13 @@ def prepare_reference(reference: Any, config: RegistrationConfig | None = None,
     g = level_from_points(cloud.points, None, voxel * cfg.global_voxel_factor, cfg, normals=True, gradients=False)
     fpfh = fpfh_of(g, cfg) if len(g) >= 3 else np.zeros((33, 0))
     image = None
-    if cfg.image_features:
-        view = frame if frame is not None else render_cloud(cloud.points, image_colors)
-        image = extract_image_features(view, cfg) if view is not None else None
+    seen = frame if frame is not None else render_cloud(cloud.points, image_colors)
+    if cfg.image_features and seen is not None:
+        image = extract_image_features(seen, cfg)
+    view = view_of_frame(seen, cfg.reprojection_view_width) if seen is not None else None
     for lv in levels:
         _ = lv.tree
     return PreparedReference(voxel_m=voxel, median_depth_m=median_z, levels=levels, global_level=g, fpfh=fpfh,
                              image=image, colored=cloud.colors is not None, n_points=len(cloud),
                              fingerprint=config_fingerprint(cfg), planarity=geometric_planarity(levels[-1]),
-                             seconds=time.perf_counter() - t0)
+                             seconds=time.perf_counter() - t0, view=view)

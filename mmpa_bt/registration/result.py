@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -64,7 +65,9 @@ class RegistrationResult:
     overlap. ``eigenvalues``: the normalised information's spectrum. ``uncertainty``: the
     predicted error bound of the estimate (None when there is no final estimate or it failed
     before the bound was computed); ``converged`` requires it within ``max_error_t_m`` and
-    ``max_error_R``.
+    ``max_error_R``. ``arbitration``: when two methods' estimates disagreed beyond the bound and
+    the target's image decided between them (:mod:`.reprojection`): the methods, their scores and
+    the ``winner``; None otherwise.
     """
 
     T_target_source: np.ndarray | None
@@ -90,6 +93,7 @@ class RegistrationResult:
     candidate_transforms: dict[str, np.ndarray] = field(default_factory=dict)
     corroborated_by: list[str] = field(default_factory=list)
     uncertainty: PoseUncertainty | None = None
+    arbitration: dict[str, Any] | None = None
 
 
 class StageFailed(Exception):

@@ -23,13 +23,14 @@ from mmpa_bt.registration.prepare import (
     as_points,
     clean_cloud,
     config_fingerprint,
+    intensity_of,
     level_from_points,
     prepare_reference,
 )
 from mmpa_bt.registration.result import StageFailed
 from mmpa_bt.rgbd import RGBDFrame
 
-__all__ = ["Source", "check_init", "check_inputs", "check_frames", "target_reference", "source_stride",
+__all__ = ["Source", "sample_cloud", "check_init", "check_inputs", "check_frames", "target_reference", "source_stride",
            "preprocess_source", "check_enough_points"]
 
 
@@ -144,3 +145,17 @@ def check_enough_points(src: Source, ref: PreparedReference, cfg: RegistrationCo
     if len(ref.fine) < cfg.min_points:
         raise StageFailed(f"target cloud has too few points after preprocessing: {len(ref.fine)} < "
                           f"min_points {cfg.min_points}")
+
+
+def sample_cloud(src: Source, cfg: RegistrationConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Up to ``cfg.reprojection_max_points`` of the source's cleaned points (camera frame, m; a
+    sample seeded by ``cfg.seed``) and their grey intensity in [0, 1]; ``ValueError`` when the
+    source has no colours."""
+    cloud = src.cloud
+    if cloud.colors is None:
+        raise ValueError("sample_cloud: the source has no colours")
+    n = len(cloud)
+    idx = np.arange(n)
+    if n > cfg.reprojection_max_points:
+        idx = np.sort(np.random.default_rng(cfg.seed).choice(n, cfg.reprojection_max_points, replace=False))
+    return cloud.points[idx], intensity_of(cloud.colors[idx])

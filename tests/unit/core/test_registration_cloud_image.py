@@ -184,12 +184,12 @@ def test_a_coloured_cloud_reference_gets_rendered_image_features(frame_ref):
     assert prepare_reference(small, RegistrationConfig(image_features=False)).image is None
 
 
-def test_prepared_references_of_version_1_are_refused(frame_ref):
-    assert PREPARE_VERSION == 2
+def test_prepared_references_of_an_older_version_are_refused(frame_ref):
+    assert PREPARE_VERSION == 3                  # 3: the reference keeps its view (registration.reprojection)
     arrays = frame_ref.to_arrays()
-    meta = bytes(arrays["meta"]).decode().replace('"version": 2', '"version": 1')
+    meta = bytes(arrays["meta"]).decode().replace('"version": 3', '"version": 2')
     arrays["meta"] = np.frombuffer(meta.encode(), dtype=np.uint8)
-    with pytest.raises(ValueError, match="version 1"):
+    with pytest.raises(ValueError, match="version 2"):
         PreparedReference.from_arrays(arrays)
 
 

@@ -78,14 +78,31 @@ def test_the_guess_ipe_gives_does_not_change_a_right_answer(sequences):
     assert E_t(T_gt, guessed.T_target_source) < 0.007   # measured 3.1 mm
 
 
-def test_a_pose_the_image_stage_contradicts_is_refused(sequences):
+def test_the_target_image_decides_between_methods_that_disagree(sequences):
     """fr3/teddy 12 -> 16 (7 deg): FGR + ICP settle 58 mm off with fitness 0.94, while the image
-    stage's estimate, refined, stays 5 mm from the truth: the two methods disagree, so it is
-    refused (before the cross-check it was accepted: a silent error)."""
+    stage's estimate, refined, stays near the truth. Seen from the taught camera, the wrong pose's
+    points miss the taught depth and its intensities no longer line up: the image estimate wins
+    and is accepted (before the cross-check the wrong one was: a silent error)."""
     result, T_gt = _register(sequences, "fr3_teddy", 12, 16)
+    assert result.converged, result.failure
+    assert result.global_method == "image"
+    a = result.arbitration
+    assert a is not None and a["methods"] == ["fgr", "image"] and a["winner"] == "image"
+    assert a["correlation"][1] - a["correlation"][0] > 0.06            # measured 0.11-0.13
+    assert E_t(T_gt, result.T_target_source) < 0.03                     # measured 12-15 mm
+
+
+def test_without_a_clear_winner_disagreeing_methods_are_refused(sequences):
+    """The same pair with the arbitration's margin out of reach: the disagreement stays in the
+    bound and the pose is refused, never accepted."""
+    cfg = CFG.model_copy(update={"arbitration_min_correlation_gain": 0.9})
+    frames = sequences["fr3_teddy"]
+    ref = prepare_reference(frames[12].frame, cfg)
+    result = register(frames[16].frame, ref, config=cfg)
     assert not result.converged and result.failure.startswith("uncertain")
     assert result.uncertainty.cross_checked_by == "image"
     assert result.uncertainty.method_disagreement_t_m > 0.03          # measured 58 mm
+    assert result.arbitration is not None and result.arbitration["winner"] is None
 
 
 def test_small_corrections_of_the_guess_skip_the_cross_check():
