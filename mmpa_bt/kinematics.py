@@ -37,6 +37,8 @@ __all__ = [
     "UR_JOINT_VELOCITY_RAD_S",
     "default_ur_joint_limits",
     "kinematics_for",
+    "CalibratedDH",
+    "CalibratedURKinematics",
 ]
 
 _TWO_PI = 2.0 * np.pi
@@ -162,6 +164,10 @@ class URKinematics:
     def fk(self, q: np.ndarray | Sequence[float]) -> np.ndarray:
         """``T_base_tcp`` (4x4, metres) for joints ``q`` (6,) rad; tcp = flange."""
         return self.fk_all(q)[6]
+
+    def with_joint_limits(self, joint_limits: np.ndarray | Sequence[Sequence[float]]) -> URKinematics:
+        """The same kinematics (nominal or calibrated) with other joint limits (6, 2) rad."""
+        return URKinematics(self.dh, joint_limits=joint_limits)
 
     def within_limits(self, q: np.ndarray, tol: float = 1e-9) -> bool:
         """True when every joint of ``q`` lies within ``joint_limits`` (+- tol rad)."""
@@ -317,3 +323,125 @@ def kinematics_for(model: str) -> URKinematics:
     if key not in _MODELS:
         raise ValueError(f"unknown arm model {model!r}; known models: {sorted(_MODELS)}")
     return URKinematics(_MODELS[key])
+
+
+@dataclass(frozen=True)
+class CalibratedDH:
+    """A UR arm's calibrated DH parameters, as its controller reports them (drivers.ur.primary):
+    link i is ``Rz(q_i + theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``; ``theta`` (rad, a joint-angle
+    offset), ``d`` and ``a`` (m), ``alpha`` (rad), 6 finite numbers each. Unlike :class:`DHParams`
+    no pattern is imposed: a calibration may move every parameter (module doc of drivers.ur.primary)."""
+
+    theta: tuple[float, ...]
+    d: tuple[float, ...]
+    a: tuple[float, ...]
+    alpha: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        for name in ("theta", "d", "a", "alpha"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.shape != (6,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"CalibratedDH.{name} must be 6 finite numbers, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, tuple(float(x) for x in v))
+
+    @classmethod
+    def from_nominal(cls, dh: DHParams) -> CalibratedDH:
+        """The nominal parameters (theta offsets zero) in this form."""
+        return cls(theta=(0.0,) * 6, d=dh.d, a=dh.a, alpha=dh.alpha)
+
+    def deltas(self, nominal: DHParams) -> dict[str, list[float]]:
+        """This minus ``nominal``, per parameter (m, rad): what the controller's calibration corrects."""
+        nom = self.from_nominal(nominal)
+        return {name: (np.asarray(getattr(self, name)) - np.asarray(getattr(nom, name))).tolist()
+                for name in ("theta", "d", "a", "alpha")}
+
+
+#: Newton steps of the calibrated IK from each nominal solution (converges in 2-4 from ~mm off)
+_REFINE_STEPS = 20
+_REFINE_TOL = 1e-13
+
+
+class CalibratedURKinematics(URKinematics):
+    """FK / IK of a UR arm with its calibrated DH (:class:`CalibratedDH`), same interface and
+    frames as :class:`URKinematics` (base = the controller's base frame, tcp = flange).
+
+    FK chains the calibrated links. IK: the closed form of the ``nominal`` model gives up to 8
+    branch seeds, each refined by Gauss-Newton steps on the calibrated FK (geometric Jacobian,
+    least squares); a solution is kept only when its calibrated FK matches the target within the
+    tolerances of :class:`URKinematics` (1e-6 m, 1e-6), so near a singularity where the steps do
+    not converge a branch is dropped rather than returned inexact. ``source`` says where the
+    calibration came from (e.g. ``controller 192.168.1.102``)."""
+
+    def __init__(self, nominal: DHParams, calibrated: CalibratedDH,
+                 joint_limits: np.ndarray | Sequence[Sequence[float]] | None = None, source: str = "") -> None:
+        super().__init__(nominal, joint_limits)
+        self.calibrated = calibrated
+        self.source = source
+        self._cal = tuple(np.asarray(getattr(calibrated, n), dtype=float) for n in ("theta", "d", "a", "alpha"))
+        self._ca, self._sa = np.cos(self._cal[3]), np.sin(self._cal[3])
+
+    def with_joint_limits(self, joint_limits: np.ndarray | Sequence[Sequence[float]]) -> CalibratedURKinematics:
+        return CalibratedURKinematics(self.dh, self.calibrated, joint_limits=joint_limits, source=self.source)
+
+    def _links(self, q: np.ndarray) -> np.ndarray:
+        """(6, 4, 4): the calibrated link transforms at joints ``q``."""
+        th, d, a, _ = self._cal
+        t = q + th
+        ct, st = np.cos(t), np.sin(t)
+        L = np.zeros((6, 4, 4))
+        L[:, 0, 0], L[:, 0, 1], L[:, 0, 2], L[:, 0, 3] = ct, -st * self._ca, st * self._sa, a * ct
+        L[:, 1, 0], L[:, 1, 1], L[:, 1, 2], L[:, 1, 3] = st, ct * self._ca, -ct * self._sa, a * st
+        L[:, 2, 1], L[:, 2, 2], L[:, 2, 3] = self._sa, self._ca, d
+        L[:, 3, 3] = 1.0
+        return L
+
+    def _chain(self, q: np.ndarray) -> np.ndarray:
+        L = self._links(q)
+        out = np.empty((7, 4, 4))
+        out[0] = np.eye(4)
+        for i in range(6):
+            out[i + 1] = out[i] @ L[i]
+        return out
+
+    def fk_all(self, q: np.ndarray | Sequence[float]) -> np.ndarray:
+        """(7, 4, 4): ``T_base_frame_i`` of the calibrated chain, frames 0 (base) .. 6 (flange)."""
+        return self._chain(self._check_q(q))
+
+    def _fk_unchecked(self, q: np.ndarray) -> np.ndarray:
+        return self._chain(q)[6]
+
+    def _refine(self, q: np.ndarray, T: np.ndarray) -> np.ndarray:
+        """Gauss-Newton on the calibrated FK from ``q`` towards ``T``: base-frame error twist (position,
+        and ``sin(angle) * axis`` of ``R_T R^T``, exact at the solution), geometric Jacobian (a step
+        longer than 0.5 rad, near a singularity, is replaced by the least-squares one)."""
+        q = q.copy()
+        for _ in range(_REFINE_STEPS):
+            F = self._chain(q)
+            p = F[6, :3, 3]
+            Re = T[:3, :3] @ F[6, :3, :3].T
+            err = np.array([*(T[:3, 3] - p), 0.5 * (Re[2, 1] - Re[1, 2]), 0.5 * (Re[0, 2] - Re[2, 0]),
+                            0.5 * (Re[1, 0] - Re[0, 1])])
+            if np.max(np.abs(err)) < _REFINE_TOL or np.trace(Re) < 1.0:   # converged, or too far (> 90 deg) to refine
+                break
+            z, r = F[:6, :3, 2], p - F[:6, :3, 3]
+            J = np.empty((6, 6))
+            J[0], J[1], J[2] = z[:, 1] * r[:, 2] - z[:, 2] * r[:, 1], z[:, 2] * r[:, 0] - z[:, 0] * r[:, 2], \
+                z[:, 0] * r[:, 1] - z[:, 1] * r[:, 0]
+            J[3:] = z.T
+            try:
+                step = np.linalg.solve(J, err)
+            except np.linalg.LinAlgError:
+                step = np.full(6, np.inf)
+            if not np.max(np.abs(step)) <= 0.5:
+                step = np.linalg.lstsq(J, err, rcond=None)[0]
+            q = q + step
+        return q
+
+    def _raw_solutions(self, T: np.ndarray, theta6_pref: float) -> list[np.ndarray]:
+        """The nominal closed-form branches, each refined on the calibrated FK, wrapped to (-pi, pi]."""
+        out = []
+        for q0 in super()._raw_solutions(T, theta6_pref):
+            q = self._refine(q0, T)
+            if np.all(np.isfinite(q)):
+                out.append(np.array([_wrap_pi(v) for v in q]))
+        return out

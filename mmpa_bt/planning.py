@@ -146,7 +146,7 @@ def _limited_kinematics(kin: URKinematics, limits: JointLimits) -> URKinematics:
         raise ValueError("the kinematics' joint limits and JointLimits.position do not overlap")
     if np.array_equal(lo, kin.joint_limits[:, 0]) and np.array_equal(hi, kin.joint_limits[:, 1]):
         return kin
-    return URKinematics(kin.dh, joint_limits=np.column_stack([lo, hi]))
+    return kin.with_joint_limits(np.column_stack([lo, hi]))          # keeps a calibrated chain
 
 
 def _stretch_for_acceleration(dq: np.ndarray, dt: np.ndarray, acc_cap: np.ndarray) -> np.ndarray:

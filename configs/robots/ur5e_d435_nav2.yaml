@@ -18,6 +18,11 @@ arm_model: ur5e                # nominal DH model for planning and the driver's 
 # in front of the flange face, optical axis along the tool z axis). Calibrate again after
 # any remounting: IPE accuracy is bounded by this transform.
 T_tcp_camera_xyzrpy: [0.0, -0.075, 0.045, 0.0, 0.0, 0.0]
+# When it was measured (`mmpa calibrate hand-eye --update-config` writes the value above and a
+# comment; `mmpa doctor` warns when it is older than max_age_days).
+hand_eye:
+  calibrated_at: null          # ISO 8601, e.g. 2026-12-01T09:30:00Z
+  max_age_days: 180
 
 # Arm-base mount on the mobile base (mobile frame = Nav2 base_link), [x, y, z, roll, pitch, yaw]:
 # 0.25 m ahead of the base centre, on the 0.55 m deck, turned so that the arm's -x (its working
@@ -45,6 +50,12 @@ bus:
 # --- UR arm driver (drivers/ur, validated by drivers.ur.config.URConfig) --------------------
 ur:
   host: 192.168.1.102          # the UR controller (remote control enabled on the pendant)
+  # FK/IK from the arm's own factory calibration, read from the controller's primary interface
+  # (port 30001) at start and cross-checked against getForwardKinematics (0.1 mm); `nominal` uses
+  # the arm_model's DH instead.
+  kinematics: controller
+  payload_kg: 0.5              # the camera, its bracket and the tool, set on the controller at connect
+  payload_cog_m: [0.0, -0.03, 0.04]
   frequency_hz: 500            # e-Series RTDE rate; also the servoJ streaming / monitoring rate
   freshness_s: 0.1             # the controller timestamp must advance within this, or nothing moves
   # The controller's RTDE watchdog, armed before every motion: when the driver sends nothing for

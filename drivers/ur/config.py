@@ -7,11 +7,20 @@ TCP (flange) position must lie in. ``watchdog_min_frequency_hz`` is the controll
 watchdog (ur_rtde ``setWatchdog``): the driver arms it before every motion, and the controller
 stops the control script (and so the arm) when the driver sends nothing for
 ``1 / watchdog_min_frequency_hz`` seconds.
+
+``kinematics``: ``controller`` (the default) reads the arm's own calibrated DH from the controller's
+primary interface (``primary_port``, drivers.ur.primary) at driver start and uses it for the
+driver's FK (the workspace envelope) and publishes it in the arm state (``extra["kinematics"]``) for
+planning; it is checked against the controller's getForwardKinematics within
+``kinematics_tolerance_m`` / ``kinematics_tolerance_deg`` (drivers.ur.calibration) or the driver does
+not start. ``nominal`` uses the arm model's published DH (absolute TCP error of a few mm).
+``payload_kg`` / ``payload_cog_m`` (optional): set on the controller at connect (setPayload) and
+reported in the arm state; ``mmpa doctor`` checks the controller's value against them.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import (
@@ -113,6 +122,22 @@ class URConfig(_Strict):
     moving_speed_rad_s: float = Field(default=0.01, gt=0)
     #: joint position limits (6 rows [min, max], rad); default: the arm model's
     joint_limits_rad: list[list[float]] | None = None
+    #: which DH the driver uses: the controller's calibration (primary interface) or the nominal model
+    kinematics: Literal["controller", "nominal"] = "controller"
+    #: the controller's primary (30001) or secondary (30002) client interface, and how long reading it may take (s)
+    primary_port: int = Field(default=30001, ge=1, le=65535)
+    primary_timeout_s: float = Field(default=5.0, gt=0, le=60.0)
+    #: calibrated model vs the controller's getForwardKinematics at start: largest deviation allowed (m, deg)
+    kinematics_tolerance_m: float = Field(default=1e-4, gt=0, le=0.01)
+    kinematics_tolerance_deg: float = Field(default=0.01, gt=0, le=1.0)
+    #: the payload (kg) and its centre of gravity in the flange frame (m), set at connect; None: left as it is
+    payload_kg: float | None = Field(default=None, ge=0, le=50.0)
+    payload_cog_m: list[float] | None = None
+
+    @field_validator("payload_cog_m")
+    @classmethod
+    def _cog(cls, v: list[float] | None) -> list[float] | None:
+        return v if v is None else _xyz(v)
 
     @field_validator("joint_limits_rad")
     @classmethod
@@ -126,6 +151,8 @@ class URConfig(_Strict):
 
     @model_validator(mode="after")
     def _rates(self) -> URConfig:
+        if self.payload_cog_m is not None and self.payload_kg is None:
+            raise ValueError("payload_cog_m needs payload_kg")
         if self.recording_rate_hz > self.frequency_hz:
             raise ValueError(f"recording_rate_hz {self.recording_rate_hz} exceeds frequency_hz {self.frequency_hz}")
         if self.watchdog_min_frequency_hz * WATCHDOG_FEEDS_PER_WINDOW > self.frequency_hz:

@@ -77,6 +77,15 @@ nothing meanwhile, so the watchdog may stop the script too (the arm halts either
 next request re-uploads the script).
 ``is_alive()`` waits for no request: False once closed or while either interface is
 disconnected (it asks isConnected() when the interface's call lock is free within 20 ms).
+
+Calibrated kinematics (``ur.kinematics: controller``, the default; drivers.ur.primary and
+drivers.ur.calibration): :meth:`URArm.from_robot_config` reads the arm's calibrated DH from the
+controller's primary interface before connecting RTDE, and after connecting checks it against
+getForwardKinematics at the current joints and a few more (a named error and no driver when they
+disagree by more than the tolerance, 0.1 mm / 0.01 deg by default). The model is the driver's FK
+(the workspace envelope) and is published in every state (``extra["kinematics"]``: source, DH,
+fingerprint, check result) so that a planner on another process can use the same model
+(mmpa_bt.app.arm_kinematics). A configured payload is set at connect (setPayload).
 """
 
 from __future__ import annotations
@@ -97,7 +106,7 @@ from drivers.ur import checks
 from drivers.ur.config import WATCHDOG_FEEDS_PER_WINDOW, URConfig, URConfigError, ur_config_from_robot_config
 from drivers.ur.poses import T_from_ur_pose, ur_pose_from_T
 from mmpa_bt.errors import DriverFault
-from mmpa_bt.kinematics import URKinematics, kinematics_for
+from mmpa_bt.kinematics import CalibratedURKinematics, URKinematics, kinematics_for
 from mmpa_bt.path import TaughtPath
 from mmpa_bt.reasons import ErrorCode
 
@@ -249,7 +258,8 @@ class _Recording:
 class URArm:
     """A UR arm through ur_rtde: ArmClient plus ik, move_linear, freedrive and recording.
 
-    ``control_factory(host, frequency_hz)`` / ``receive_factory(host, frequency_hz)`` make
+    ``kinematics``: nominal, or calibrated (``kinematics_info`` then says where from; see
+    :meth:`from_robot_config`). ``control_factory(host, frequency_hz)`` / ``receive_factory(host, frequency_hz)`` make
     the RTDE interfaces (default: rtde_control.RTDEControlInterface /
     rtde_receive.RTDEReceiveInterface; tests pass fakes). Raises URConnectionError when
     they cannot be made or the TCP offset cannot be set to the flange.
@@ -261,9 +271,11 @@ class URArm:
 
     def __init__(self, config: URConfig, kinematics: URKinematics, *,
                  control_factory: ControlFactory | None = None, receive_factory: ReceiveFactory | None = None,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic, kinematics_info: Any = None):
         self.config = config
         self.kin = kinematics
+        #: the controller's kinematics info the calibrated ``kinematics`` came from (drivers.ur.primary), or None
+        self.kinematics_info = kinematics_info
         limits = np.asarray(config.joint_limits_rad, dtype=float) if config.joint_limits_rad is not None \
             else kinematics.joint_limits
         self.joint_limits = np.column_stack([np.maximum(limits[:, 0], kinematics.joint_limits[:, 0]),
@@ -302,8 +314,12 @@ class URArm:
         except Exception as exc:   # ur_rtde raises RuntimeError when the controller is unreachable
             self._disconnect_quietly()
             raise URConnectionError(f"cannot connect to the UR controller at {config.host}: {exc}") from None
+        self._tcp_offset: list[float] | None = None
+        #: the outcome of verify_kinematics() (drivers.ur.calibration.KinematicsCheck), None before
+        self.kinematics_check = None
         try:
             self._set_flange_tcp()
+            self._set_payload()
         except URConnectionError:
             self._disconnect_quietly()
             raise
@@ -315,12 +331,67 @@ class URArm:
         gives the nominal kinematics). Raises URConfigError (a ValueError naming
         ``<file>: ur.<field>``) for a bad section, URConnectionError when the controller
         cannot be reached."""
+        from drivers.ur.calibration import calibrated_kinematics
+        from drivers.ur.primary import read_kinematics_info
+
         config = ur_config_from_robot_config(cfg)
         try:
             kin = kinematics_for(cfg.arm_model)
         except ValueError as exc:
             raise URConfigError(f"{getattr(cfg, 'source', '<robot config>')}: arm_model: {exc}") from None
-        return cls(config, kin, control_factory=control_factory, receive_factory=receive_factory)
+        if config.kinematics == "controller":
+            # PrimaryInterfaceError (a DriverFault) when unreachable or corrupt: no silent nominal fallback
+            info = read_kinematics_info(config.host, config.primary_port, config.primary_timeout_s)
+            kin = calibrated_kinematics(info, kin.dh, f"controller {config.host}:{config.primary_port}")
+        else:
+            info = None
+        arm = cls(config, kin, control_factory=control_factory, receive_factory=receive_factory, kinematics_info=info)
+        try:
+            arm.verify_kinematics()
+        except BaseException:
+            arm.close()
+            raise
+        return arm
+
+    def verify_kinematics(self) -> None:
+        """With calibrated kinematics: check them against the controller's getForwardKinematics
+        (drivers.ur.calibration.cross_check); ``KinematicsMismatchError`` when they disagree. Nominal
+        kinematics are not checked (they differ from a calibrated controller by millimetres)."""
+        from drivers.ur.calibration import KinematicsMismatchError, cross_check
+
+        if not isinstance(self.kin, CalibratedURKinematics):
+            return
+
+        def controller_fk(q: list[float]) -> object:
+            try:
+                return self._c("getForwardKinematics", q, [0.0] * 6)
+            except _RTDEFailure as exc:
+                raise KinematicsMismatchError(f"cannot check the calibrated kinematics: {exc}") from None
+
+        try:
+            q_now = self._read_vector("getActualQ")
+        except _RTDEFailure as exc:
+            raise KinematicsMismatchError(f"cannot check the calibrated kinematics: {exc}") from None
+        self.kinematics_check = cross_check(self.kin, controller_fk, q_now, self.config.kinematics_tolerance_m,
+                                            self.config.kinematics_tolerance_deg)
+
+    def kinematics_summary(self) -> dict[str, Any]:
+        """What ``extra["kinematics"]`` of the state carries: ``source`` (``controller`` or ``nominal``),
+        for a calibrated model its DH (``dh``: theta, d, a, alpha lists, m and rad), ``fingerprint``,
+        ``checksum``, ``calibration_status``, ``where`` and the start check (``check``: max_error_mm, ...)."""
+        if not isinstance(self.kin, CalibratedURKinematics):
+            return {"source": "nominal"}
+        cal = self.kin.calibrated
+        out: dict[str, Any] = {"source": "controller", "where": self.kin.source,
+                               "dh": {"theta": list(cal.theta), "d": list(cal.d), "a": list(cal.a),
+                                      "alpha": list(cal.alpha)}}
+        info = self.kinematics_info
+        if info is not None:
+            out.update({"fingerprint": info.fingerprint(), "checksum": list(info.checksum),
+                        "calibration_status": info.calibration_status})
+        if self.kinematics_check is not None:
+            out["check"] = self.kinematics_check.as_dict()
+        return out
 
     # ------------------------------------------------------------------ rtde calls
 
@@ -373,6 +444,47 @@ class URArm:
         if offset is None or len(offset) != 6 or np.max(np.abs(np.asarray(offset, float))) > 1e-9:
             raise URConnectionError(f"UR controller at {self.config.host}: TCP offset is {offset!r} after "
                                     f"setTcp([0]*6); expected the flange")
+        self._tcp_offset = [float(v) for v in offset]
+
+    def _refresh_tcp_offset(self) -> None:
+        """Re-read the controller's TCP offset (a pendant program may change it); keeps the last value
+        when the read fails or control commands are held back."""
+        try:
+            offset = self._c("getTCPOffset")
+        except _RTDEFailure:
+            return
+        try:
+            arr = np.asarray(offset, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            return
+        if arr.shape == (6,) and np.all(np.isfinite(arr)):
+            self._tcp_offset = arr.tolist()
+
+    def _set_payload(self) -> None:
+        """setPayload(payload_kg, payload_cog_m) when the config names a payload."""
+        mass, cog = self.config.payload_kg, self.config.payload_cog_m
+        if mass is None:
+            return
+        try:
+            ok = self._c("setPayload", float(mass), [float(v) for v in cog] if cog is not None else [])
+        except _RTDEFailure as exc:
+            raise URConnectionError(f"UR controller at {self.config.host}: {exc}") from None
+        if ok is not True:
+            raise URConnectionError(f"UR controller at {self.config.host}: setPayload({mass}, {cog}) returned {ok!r}")
+
+    def _optional_read(self, name: str) -> Any:
+        """A receive value that only the state's report needs: None when it cannot be read."""
+        try:
+            v = self._r(name)
+        except _RTDEFailure:
+            return None
+        if isinstance(v, (int, float)):
+            return float(v) if np.isfinite(v) else None
+        try:
+            arr = np.asarray(v, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            return None
+        return arr.tolist() if np.all(np.isfinite(arr)) else None
 
     def _disconnect_quietly(self) -> None:
         for iface in (self._rtde_c, self._rtde_r):
@@ -555,8 +667,11 @@ class URArm:
         timestamp (s); ``extra``: robot/safety mode (number and name), protective and
         emergency stop, program running, runtime state, safety status bits, data age,
         motion id, freedrive and recording flags, whether the controller's watchdog is
-        armed. DRIVER_LOST when the controller cannot be reached, EXECUTION_FAULT for
-        stale or malformed data."""
+        armed; ``remote_control`` (both interfaces connected and the ur_rtde control script
+        running: the controller obeys remote commands), ``tcp_offset`` (re-read while no motion runs),
+        ``payload_kg`` / ``payload_cog_m`` (the controller's, None when unreadable), ``kinematics``
+        (:meth:`kinematics_summary`), ``host_time_s`` (this host's wall clock, s). DRIVER_LOST when
+        the controller cannot be reached, EXECUTION_FAULT for stale or malformed data."""
         with self._lock:
             self._check_open()
             if not self._ensure_connection() and not self._connected():
@@ -591,10 +706,18 @@ class URArm:
             with self._state:
                 m = self._active
                 running = m is not None and m.state == MotionState.RUNNING
+            if not running:
+                self._refresh_tcp_offset()
             extra.update({"data_age_s": float(max(0.0, self._fresh.age())),
                           "motion_id": m.id if running else None,
                           "freedrive": self._freedrive, "recording": self._recording is not None,
-                          "watchdog_armed": self._watchdog_armed})
+                          "watchdog_armed": self._watchdog_armed,
+                          "remote_control": program_running and self._connected(),
+                          "tcp_offset": self._tcp_offset,
+                          "payload_kg": self._optional_read("getPayload"),
+                          "payload_cog_m": self._optional_read("getPayloadCog"),
+                          "kinematics": self.kinematics_summary(),
+                          "host_time_s": time.time()})
             moving = running or float(np.max(np.abs(qd))) > self.config.moving_speed_rad_s
             return ArmState(q=q, T_base_tcp=T, moving=bool(moving), stamp=stamp, extra=extra)
 

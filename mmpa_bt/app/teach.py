@@ -255,14 +255,14 @@ def teach_guided(task: str, out_dir: Path, cfg: RobotConfig, conn: RobotConnecti
     and the task file are written only at the end: an abort at any prompt (Ctrl-C, end
     of input) or any failure leaves no partial bundle, and freedrive is switched off.
     """
-    from mmpa_bt.kinematics import kinematics_for
+    from mmpa_bt.app.arm_kinematics import robot_kinematics
 
     printer = printer or ProgressPrinter()
     arm, camera, base = conn.clients.arm, conn.clients.camera, conn.clients.base
     for method in ("set_freedrive", "start_recording", "stop_recording"):
         if not callable(getattr(arm, method, None)):
             raise TeachError(f"the arm driver has no {method}(): guided teaching needs freedrive and path recording")
-    kin = kinematics_for(cfg.arm_model)
+    kin = robot_kinematics(arm, cfg.arm_model)       # the controller's calibrated chain on a real UR
     T_map_mobile = base.get_pose()
     printer.line(f"teach {task!r}: parking pose recorded (x {T_map_mobile[0, 3]:.3f} m, y {T_map_mobile[1, 3]:.3f} m)")
     recording = False

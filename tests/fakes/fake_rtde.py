@@ -22,6 +22,13 @@ Fault injection (all thread-safe):
 - ``freeze_timestamp()``: the receive timestamp stops advancing (connection stays up);
 - ``set_mode(robot_mode=..., safety_mode=..., program_running=...)``.
 
+Kinematics: ``controller.kin`` is the robot's TRUE model (default nominal UR5E; pass a
+``CalibratedURKinematics`` for a calibrated arm): getActualTCPPose, getForwardKinematics(q,
+tcp_offset) and getInverseKinematics answer from it. ``controller.fk_model`` (default: ``kin``)
+answers getForwardKinematics alone, so a test can make the controller's FK disagree with the
+model the driver read. Payload: setPayload(mass, cog) / getPayload / getPayloadCog
+(``controller.payload_kg``, ``controller.payload_cog_m``).
+
 The controller's RTDE watchdog (what ur_rtde's ``setWatchdog(f)`` installs: the control script
 runs ``rtde_set_watchdog("input_int_register_0", f, "stop")``): while armed, every command packet
 of the control interface is an input update of input_int_register_0 and feeds it (ur_rtde writes
@@ -126,6 +133,9 @@ class FakeURController:
 
     def __init__(self, q: np.ndarray | None = None, kinematics=UR5E):
         self.kin = kinematics
+        self.fk_model = None               # getForwardKinematics' model when not None (else kin)
+        self.payload_kg = 0.0
+        self.payload_cog_m = [0.0, 0.0, 0.0]
         self.lock = threading.RLock()
         self.calls: list[tuple[str, str, tuple]] = []
         self.call_times: list[float] = []         # time.monotonic() of each entry of calls
@@ -645,6 +655,28 @@ class FakeRTDEControl(_FakeInterface):
         q = self.c.kin.ik_nearest(T_from_ur_pose(x), seed)
         return [] if q is None else [float(v) for v in q]
 
+    def getForwardKinematics(self, q: list[float] = [], tcp_offset: list[float] = []) -> list[float]:  # noqa: B006
+        """ur_rtde: the controller's calibrated FK at ``q`` (current joints when empty) with ``tcp_offset``
+        (the active TCP when empty); [] when the command fails."""
+        hit, v = self._command("getForwardKinematics", list(q), list(tcp_offset))
+        if hit:
+            return v if v is not False else []
+        c = self.c
+        qq = np.asarray(q, float) if len(q) == 6 else c.current_q()
+        offset = tcp_offset if len(tcp_offset) == 6 else c.tcp_offset
+        model = c.fk_model if c.fk_model is not None else c.kin
+        return ur_pose_from_T(model.fk(qq) @ T_from_ur_pose(offset))
+
+    def setPayload(self, mass: float, cog: list[float] = []) -> bool:  # noqa: B006
+        hit, v = self._command("setPayload", float(mass), list(cog))
+        if hit:
+            return v
+        with self.c.lock:
+            self.c.payload_kg = float(mass)
+            if len(cog) == 3:
+                self.c.payload_cog_m = [float(x) for x in cog]
+        return True
+
     def isJointsWithinSafetyLimits(self, q: list[float]) -> bool:
         hit, v = self._command("isJointsWithinSafetyLimits", list(q))
         if hit:
@@ -682,6 +714,14 @@ class FakeRTDEReceive(_FakeInterface):
     def getActualTCPPose(self) -> list[float]:
         hit, v = self._enter("getActualTCPPose")
         return v if hit else self.c.tcp_pose()
+
+    def getPayload(self) -> float:
+        hit, v = self._enter("getPayload")
+        return v if hit else self.c.payload_kg
+
+    def getPayloadCog(self) -> list[float]:
+        hit, v = self._enter("getPayloadCog")
+        return v if hit else list(self.c.payload_cog_m)
 
     def getRobotMode(self) -> int:
         hit, v = self._enter("getRobotMode")

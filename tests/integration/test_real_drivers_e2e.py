@@ -93,6 +93,7 @@ def _write_robot_config(tmp: Path, port: int) -> Path:
         "bus": {"config": "runner.json5"},
         "ur": {
             "host": "ur-sim-fake",
+            "kinematics": "nominal",      # the fake controller has no primary interface (test_ur_calibrated.py has)
             "frequency_hz": 125,          # CB3 rate: fewer setpoints on a shared test machine
             "watchdog_min_frequency_hz": 2.0,   # the fake controller's watchdog: tolerant of a loaded test machine
             "freshness_s": 0.1,

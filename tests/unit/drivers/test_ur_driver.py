@@ -462,6 +462,8 @@ def test_close_mid_motion_stops_it():
 
 def test_from_robot_config_with_the_example_robot():
     cfg = load_robot_config(CONFIGS / "robots" / "ur5e_d435_nav2.yaml")
+    # nominal: no primary interface here (the calibrated path: tests/unit/drivers/test_ur_calibrated.py)
+    cfg = cfg.model_copy(update={"ur": {**cfg.ur, "kinematics": "nominal"}})
     fake = FakeRTDE()
     arm = URArm.from_robot_config(cfg, control_factory=fake.control_factory, receive_factory=fake.receive_factory)
     try:
