@@ -7,6 +7,7 @@ degrees; joints in radians.
 from __future__ import annotations
 
 import os
+from datetime import datetime
 from importlib.resources import files
 from pathlib import Path
 from typing import Any, Literal
@@ -62,6 +63,18 @@ class BusSection(_Strict):
         return self
 
 
+class HandEyeSection(_Strict):
+    """Where the hand-eye ``T_tcp_camera_xyzrpy`` came from (``mmpa doctor`` reports its age).
+
+    ``calibrated_at``: when it was measured (ISO 8601; a time without zone is UTC); ``file``: the
+    ``hand_eye.json`` of ``mmpa calibrate hand-eye`` (relative to the robot config; default: a
+    ``hand_eye.json`` beside it, when there is one); ``max_age_days``: older is a doctor warning."""
+
+    calibrated_at: datetime | None = None
+    file: str | None = None
+    max_age_days: float = Field(default=180.0, gt=0)
+
+
 class RobotConfig(_Strict):
     robot_id: str = Field(pattern=r"^[A-Za-z0-9_\-]+$")
     kind: Literal["sim", "real"]
@@ -72,6 +85,7 @@ class RobotConfig(_Strict):
     request_timeout_s: float = Field(default=5.0, gt=0)
     sim: SimSection = SimSection()
     bus: BusSection = BusSection()
+    hand_eye: HandEyeSection = HandEyeSection()
     # driver sections of a real robot, validated by each driver's own config model
     # (drivers/ur, drivers/realsense, drivers/nav2) when the driver starts
     ur: dict[str, Any] | None = None
