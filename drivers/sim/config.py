@@ -29,6 +29,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from drivers.sim.error_budget import ErrorBudgetConfig
+from mmpa_bt.calibration.board import BoardSpec
 from mmpa_bt.errors import ConfigurationError
 from mmpa_bt.geometry import T_from_xyzrpy, is_rigid, make_T
 from mmpa_bt.rgbd import Intrinsics
@@ -44,6 +45,7 @@ __all__ = [
     "WORLD_FILES",
     "ArmConfig",
     "BaseConfig",
+    "CalibrationBoardConfig",
     "CameraConfig",
     "CameraNoiseConfig",
     "ColorNoiseConfig",
@@ -450,6 +452,70 @@ class MeshSceneConfig(_Model):
         return np.array(self.T_map_mesh, dtype=float)
 
 
+class CalibrationBoardConfig(_Model):
+    """A ChArUco calibration board placed in the world (``mmpa calibrate hand-eye``), null by default.
+
+    ``center``: map point (m) of the middle of the chessboard on its printed surface;
+    ``normal``: the printed side's outward unit normal (map; default up); ``yaw_deg``: the
+    board's x axis about the normal, from the map x axis projected onto the board (map y when
+    the normal is along map x). The board frame is OpenCV's (mmpa_bt.calibration.board: x
+    along the columns, y down the rows, z into the board), with its origin at the chessboard's
+    first outer corner. A thin box (``thickness_m``, a white margin ``margin_m`` round the
+    chessboard) printed with the board image at ``texels_per_square`` texels per square.
+    """
+
+    center: list[float]
+    normal: list[float] = Field(default_factory=lambda: [0.0, 0.0, 1.0])
+    yaw_deg: float = 0.0
+    squares_x: int = Field(7, ge=3)
+    squares_y: int = Field(5, ge=3)
+    square_m: float = Field(0.035, gt=0)
+    marker_m: float = Field(0.026, gt=0)
+    dictionary: str = "DICT_5X5_100"
+    margin_m: float = Field(0.01, ge=0)
+    thickness_m: float = Field(0.003, gt=0)
+    texels_per_square: int = Field(64, ge=16, le=512)
+
+    @field_validator("center", mode="before")
+    @classmethod
+    def _c(cls, v: Any) -> list[float]:
+        return _vec(v, 3, "calibration_board.center")
+
+    @field_validator("normal", mode="before")
+    @classmethod
+    def _n(cls, v: Any) -> list[float]:
+        n = np.asarray(_vec(v, 3, "calibration_board.normal"))
+        if np.linalg.norm(n) < 1e-9:
+            raise ValueError("calibration_board.normal: zero vector")
+        return (n / np.linalg.norm(n)).tolist()
+
+    @model_validator(mode="after")
+    def _spec(self) -> CalibrationBoardConfig:
+        try:
+            self.board_spec()
+        except ValueError as exc:
+            raise ValueError(f"calibration_board: {str(exc).removeprefix('board: ')}") from None
+        return self
+
+    def board_spec(self) -> BoardSpec:
+        """The board as mmpa_bt.calibration.board.BoardSpec (ValueError when it is not valid)."""
+        return BoardSpec(self.squares_x, self.squares_y, self.square_m, self.marker_m, self.dictionary)
+
+    def T_map_board(self) -> np.ndarray:
+        """4x4 map <- board (OpenCV's board frame, origin at the chessboard's first outer corner)."""
+        n = np.asarray(self.normal, dtype=float)
+        ref = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        x = ref - n * float(ref @ n)
+        x /= np.linalg.norm(x)
+        c, s = np.cos(np.radians(self.yaw_deg)), np.sin(np.radians(self.yaw_deg))
+        x = c * x + s * np.cross(n, x)
+        z = -n
+        y = np.cross(z, x)
+        w, h = self.squares_x * self.square_m, self.squares_y * self.square_m
+        origin = np.asarray(self.center, dtype=float) - x * (w / 2) - y * (h / 2)
+        return make_T(np.stack([x, y, z], axis=1), origin)
+
+
 class SamplingCameraLandmark(_Model):
     """Camera pose at teaching in the map: optical z toward ``look_at``, optical x = z x up(+z map)."""
 
@@ -588,6 +654,7 @@ class WorldConfig(_Model):
     seed: int | None = 0
     demo: DemoLandmarks = DemoLandmarks()
     errors: ErrorBudgetConfig = ErrorBudgetConfig()
+    calibration_board: CalibrationBoardConfig | None = None
 
     @model_validator(mode="before")
     @classmethod

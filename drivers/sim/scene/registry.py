@@ -48,7 +48,8 @@ def speed_bump_object(config: WorldConfig) -> SceneObject | None:
 
 def build_scene(config: WorldConfig | None = None, stage: str = "teaching") -> Scene:
     """The scene named by ``config.scene`` (drivers.sim.config.SCENE_NAMES), plus the terrain's
-    speed bump when there is one. Textures come from ``TEXTURE_SEED``, not the world's seed.
+    speed bump and the calibration board (drivers.sim.scene.board) when there are. Textures come
+    from ``TEXTURE_SEED``, not the world's seed.
 
     ``stage`` ``automation`` applies the world's ``errors.scene_change`` when it is enabled
     (drivers.sim.scene_change: objects moved, an occluder, the light turned); ``teaching``
@@ -65,6 +66,10 @@ def build_scene(config: WorldConfig | None = None, stage: str = "teaching") -> S
     bump = speed_bump_object(cfg)
     if bump is not None:
         objs.append(bump)
+    if cfg.calibration_board is not None:
+        from drivers.sim.scene.board import calibration_board_object
+
+        objs.append(calibration_board_object(cfg.calibration_board))
     change = cfg.errors.scene_change
     if stage == "automation" and change.enabled:
         from drivers.sim.scene_change import changed_light_dir, changed_scene_objects
