@@ -4,7 +4,13 @@ Key expressions (DESIGN.md §7)
     ``mmpa/<robot>/<driver>/<method>``   request/reply (queryable), driver in :data:`DRIVERS`
     ``mmpa/<robot>/<driver>/alive/<zid>``  liveliness token of a served driver, zid its zenoh session id
     ``mmpa/<robot>/runner/<zid>/alive``  liveliness token of the runner whose zenoh session id is zid
-    ``mmpa/<robot>/runner/status``       tree status published by the runner
+    ``mmpa/<robot>/runner/status``       the runner's stream: deltas (changed node statuses), events
+                                         (IPE iterations, motions, failures) and the final status, in
+                                         sequence (``seq``; mmpa_bt.app.run_state)
+    ``mmpa/<robot>/runner/snapshot``     the runner's full snapshot, published at start and periodically,
+                                         and a queryable answering the latest one (late subscribers)
+    ``mmpa/<robot>/runner/images``       the last IPE capture, the taught image and the overlay (JPEG,
+                                         base64 in JSON), published per iteration; a queryable of the latest
     ``mmpa/<robot>/control/heartbeat``   the claimant's deadman heartbeat (put/subscribe)
     ``mmpa/<robot>/stop``                robot-wide stop (every arm and base server answers)
     ``mmpa/<robot>/sim/truth``           simulator ground truth (simulator only)
@@ -203,6 +209,16 @@ def sim_fault_key(robot: str) -> str:
 def runner_status_key(robot: str) -> str:
     """Where the runner publishes the tree status: ``mmpa/<robot>/runner/status``."""
     return f"mmpa/{_check_chunk(robot, 'robot id')}/runner/status"
+
+
+def runner_snapshot_key(robot: str) -> str:
+    """Where the runner publishes (and answers queries for) its full snapshot: ``mmpa/<robot>/runner/snapshot``."""
+    return f"mmpa/{_check_chunk(robot, 'robot id')}/runner/snapshot"
+
+
+def runner_images_key(robot: str) -> str:
+    """Where the runner publishes (and answers queries for) the IPE images: ``mmpa/<robot>/runner/images``."""
+    return f"mmpa/{_check_chunk(robot, 'robot id')}/runner/images"
 
 
 def sim_truth_key(robot: str) -> str:

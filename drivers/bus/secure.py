@@ -17,7 +17,8 @@ arm / base        queryables and replies on ``arm/**`` (``base/**``) and the rob
 camera            queryables, replies and tokens on ``camera/**``; reads runner tokens
 sim               the union of arm, camera and base, and ``sim/**`` (truth, faults)
 monitor           subscriptions and liveliness reads of ``**``; queries to the read-only
-                  methods (arm state, motion status, base pose, navigation status) only
+                  methods (arm state, motion status, base pose, navigation status) and to the
+                  runner's ``runner/snapshot`` and ``runner/images`` (a late page) only
 anyone else       nothing (default deny): a stranger's certificate signed by the same CA, a
                   certificate of another robot, no certificate at all (TLS refuses it)
 ================  =======================================================================
@@ -138,7 +139,8 @@ def access_control(robot_id: str) -> dict[str, Any]:
 
     drivers_rules = {d: driver_rules(d) for d in ("arm", "camera", "base")}
     sim_rules = [_rule("sim_serves", _SERVE + ("put",), [f"{r}/sim/**"])]
-    monitor_queries = [protocol.key(robot_id, d, m) for d, ms in READ_ONLY_METHODS.items() for m in ms]
+    monitor_queries = [protocol.key(robot_id, d, m) for d, ms in READ_ONLY_METHODS.items() for m in ms] + [
+        protocol.runner_snapshot_key(robot_id), protocol.runner_images_key(robot_id)]
     rules = [
         _rule("egress_to_roles", MESSAGES, [f"{r}/**"], flow="egress"),
         _rule("runner_commands", ("query",), [f"{r}/**"]),

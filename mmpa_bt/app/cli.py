@@ -17,10 +17,24 @@ from pathlib import Path
 
 import typer
 
+from mmpa_bt.app.monitor import MONITOR_ENDPOINT
 from mmpa_bt.errors import ConfigurationError, DriverFault, TaskDefinitionError, TaughtDataError
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
+app = typer.Typer(add_completion=True, no_args_is_help=True,
                   help="mmpa-bt: teach a mobile-manipulator task once, repeat it with IPE, as a behaviour tree.")
+
+
+@app.callback()
+def _logging(log_json: bool = typer.Option(False, "--log-json", help="log one JSON object per line (stderr)"),
+             log_level: str = typer.Option("INFO", "--log-level", help="level of mmpa's own loggers: DEBUG, INFO, "
+                                                                       "WARNING, ERROR")) -> None:
+    """Configure logging for every command (rich on a terminal, plain lines otherwise, or JSON lines)."""
+    from mmpa_bt.app.logs import configure_logging
+
+    try:
+        configure_logging(log_level, json_lines=log_json)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--log-level") from None
 
 
 class ShowFormat(str, Enum):
@@ -67,6 +81,21 @@ PARK_OPT = typer.Option(None, "--parking-error",
                         help="park the simulated base X,Y,YAW (m, m, deg) off the taught pose instead of drawing it")
 REALTIME_OPT = typer.Option(False, "--realtime", help="simulate motion in real time (default: faster)")
 QUIET_OPT = typer.Option(False, "--quiet", "-q", help="print only the outcome")
+MONITOR_CONNECT_OPT = typer.Option(MONITOR_ENDPOINT, "--monitor-connect",
+                                   help="simulated robot: the loopback endpoint of `mmpa monitor` that the run also "
+                                        "connects to (retried in the background; empty: none)")
+
+
+def _monitor_endpoints(text: str, option: str = "--monitor-connect") -> tuple[str, ...]:
+    """The comma-separated loopback tcp endpoints of ``text``; BadParameter (exit 2) naming ``option``."""
+    from drivers.bus.session import is_loopback_endpoint
+
+    endpoints = tuple(e.strip() for e in text.split(",") if e.strip())
+    for ep in endpoints:
+        if not ep.startswith("tcp/") or not is_loopback_endpoint(ep):
+            raise typer.BadParameter(f"{ep!r}: expected a loopback endpoint such as {MONITOR_ENDPOINT}",
+                                     param_hint=option)
+    return endpoints
 
 
 @app.command()
@@ -111,13 +140,14 @@ def _install_sigint_as_keyboard_interrupt() -> None:
     handle_signals()
 
 
-def _run(task: Path, cfg, out: Path | None, seed, parking_error, realtime, quiet) -> int:
+def _run(task: Path, cfg, out: Path | None, seed, parking_error, realtime, quiet,
+         monitor_connect: tuple[str, ...] = (MONITOR_ENDPOINT,)) -> int:
     from mmpa_bt.app.connection import SimOptions
     from mmpa_bt.app.progress import ProgressPrinter
     from mmpa_bt.app.runner import run_task
 
     printer = ProgressPrinter(_console(), quiet=quiet)
-    sim = SimOptions(seed=seed, parking_error_xy_yaw=parking_error, realtime=realtime)
+    sim = SimOptions(seed=seed, parking_error_xy_yaw=parking_error, realtime=realtime, monitor_connect=monitor_connect)
     _install_sigint_as_keyboard_interrupt()
     try:
         outcome = run_task(task, cfg, out_dir=out, sim_options=sim, printer=printer)
@@ -150,10 +180,11 @@ def _run(task: Path, cfg, out: Path | None, seed, parking_error, realtime, quiet
 def run(task: Path, robot: Path | None = ROBOT_OPT,
         out: Path | None = typer.Option(None, "--out", help="directory for report.json"),
         seed: int | None = SEED_OPT, parking_error: str | None = PARK_OPT,
-        realtime: bool = REALTIME_OPT, quiet: bool = QUIET_OPT) -> None:
+        realtime: bool = REALTIME_OPT, quiet: bool = QUIET_OPT, monitor_connect: str = MONITOR_CONNECT_OPT) -> None:
     """Run a task: exit 0 on success, 1 on task failure, 2 on a bad task file or bundle."""
     cfg = _robot(robot)
-    raise typer.Exit(_run(task, cfg, out, seed, _parse_parking_error(parking_error), realtime, quiet))
+    raise typer.Exit(_run(task, cfg, out, seed, _parse_parking_error(parking_error), realtime, quiet,
+                          _monitor_endpoints(monitor_connect)))
 
 
 def _teach(name: str, cfg, out_dir: Path, scripted: str, seed, quiet) -> object:
@@ -380,6 +411,61 @@ def router(robot: Path = typer.Option(..., "--robot", help="robot config YAML wi
             print("stopped")
 
 
+@app.command()
+def monitor(robot: list[Path] | None = typer.Option(None, "--robot", help="robot config YAML, or a robot list "
+                                                                          "(`robots: [paths]`); repeatable "
+                                                                          "(default: the embedded simulated robot)"),
+            port: int = typer.Option(8080, "--port", min=0, max=65535, help="HTTP port (0: a free one)"),
+            host: str = typer.Option("127.0.0.1", "--host", help="HTTP address to bind (loopback only unless "
+                                                                 "--insecure-listen)"),
+            bus_listen: str = typer.Option(MONITOR_ENDPOINT, "--bus-listen",
+                                           help="loopback zenoh endpoint where simulated robots' runners reach the "
+                                                "monitor (`mmpa run --monitor-connect`)"),
+            insecure_listen: bool = typer.Option(False, "--insecure-listen",
+                                                 help="allow an HTTP address beyond loopback (the page is read-only "
+                                                      "but has no authentication)")) -> None:
+    """Serve a live web page of the runs of the robots: tree, IPE, camera, events (Ctrl-C to stop)."""
+    import ipaddress
+    import threading
+
+    from drivers.bus.session import BusError
+    from mmpa_bt.app.monitor.robots import load_monitored
+
+    try:
+        from mmpa_bt.app.monitor.server import MonitorServer, open_monitor
+    except ImportError as exc:
+        _err(f"mmpa monitor needs its web server ({exc.name}): pip install 'mmpa-bt[monitor]'")
+        raise typer.Exit(2) from None
+
+    try:
+        loopback = host == "localhost" or ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        loopback = False
+    if not loopback and not insecure_listen:
+        _err(f"refusing to serve the monitor on {host}: loopback only (127.0.0.1, ::1, localhost) "
+             f"unless --insecure-listen")
+        raise typer.Exit(2)
+    try:
+        robots = load_monitored(robot, _monitor_endpoints(bus_listen, "--bus-listen")[0] if bus_listen else MONITOR_ENDPOINT)
+    except ConfigurationError as exc:
+        _err(str(exc))
+        raise typer.Exit(2) from None
+    _install_sigint_as_keyboard_interrupt()
+    try:
+        with open_monitor(robots) as hub, MonitorServer(hub, host=host, port=port) as server:
+            ids = ", ".join(r.robot_id for r in robots)
+            sims = [r.robot_id for r in robots if r.config.kind == "sim"]
+            print(f"monitor of {ids} on {server.url}" + (f" (simulated runners connect to {bus_listen})" if sims else "")
+                  + "; Ctrl-C to stop", flush=True)
+            try:
+                threading.Event().wait()
+            except KeyboardInterrupt:
+                print("stopped")
+    except (BusError, ConfigurationError, RuntimeError, OSError) as exc:   # a port taken, a bus that cannot open
+        _err(f"monitor: {exc}")
+        raise typer.Exit(1) from None
+
+
 certs_app = typer.Typer(no_args_is_help=True, help="Certificates of the secure bus profile.")
 app.add_typer(certs_app, name="certs")
 
@@ -486,6 +572,48 @@ def bench_security(out: Path = typer.Option(Path("out/bench-security"), "--out")
     from mmpa_bt.bench.security import run_cli
 
     raise typer.Exit(run_cli(out=out))
+
+
+@bench_app.command("monitor")
+def bench_monitor(runs: int = typer.Option(2, "--runs", min=1, help="runs with and runs without a monitor"),
+                  task: Path = typer.Option(Path("tasks/open_valve.yaml"), "--task", help="the simulated task to run"),
+                  out: Path = typer.Option(Path("out/bench-monitor"), "--out")) -> None:
+    """Tick period of the runner with and without a monitor connected, interleaved runs in one process."""
+    from mmpa_bt.bench.monitor import run_cli
+
+    raise typer.Exit(run_cli(runs=runs, out=out, task=task))
+
+
+def _add_calibrate_commands() -> None:
+    """``mmpa calibrate hand-eye`` and ``mmpa bench hand-eye`` (mmpa_bt.app.calibrate_cli)."""
+    from mmpa_bt.app.calibrate_cli import add_commands
+
+    add_commands(app, bench_app)
+
+
+_add_calibrate_commands()
+
+
+@app.command()
+def doctor(robot: Path | None = ROBOT_OPT,
+           json_out: bool = typer.Option(False, "--json", help="print the report as JSON instead of a table"),
+           strict: bool = typer.Option(False, "--strict", help="a WARN line fails too (exit 1)"),
+           records: Path = typer.Option(Path("."), "--records", help="where run records go (disk-space check)"),
+           timeout: float = typer.Option(5.0, "--timeout", min=0.1, help="seconds to wait for each driver's token")) -> None:
+    """Check everything a run needs (bus, drivers, arm modes, payload, TCP, kinematics, camera, base,
+    clocks, hand-eye, disk) and print one line per check; exit 0 when none FAILs (WARN passes unless
+    --strict), 1 otherwise, 2 when the robot config does not load."""
+    from mmpa_bt.app.doctor import run_doctor
+    from mmpa_bt.app.doctor_checks import DoctorOptions
+    from mmpa_bt.app.doctor_render import print_table, report_json
+
+    cfg = _robot(robot)
+    report = run_doctor(cfg, DoctorOptions(timeout_s=timeout, records_dir=records, strict=strict))
+    if json_out:
+        print(report_json(report))
+    else:
+        print_table(report, _console())
+    raise typer.Exit(report.exit_code())
 
 
 def main() -> None:

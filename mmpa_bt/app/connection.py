@@ -7,7 +7,6 @@ runner reaches them through a second session, exactly as it reaches real drivers
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
@@ -25,13 +24,18 @@ class RobotConnectionError(DriverFault, RuntimeError):
 @dataclass
 class SimOptions:
     """Overrides for the simulated world: seed, a fixed parking error [x, y, yaw]
-    (m, m, deg) instead of a drawn one, real-time motion, a world config file."""
+    (m, m, deg) instead of a drawn one, real-time motion, a world config file.
+
+    ``monitor_connect``: loopback endpoints of monitors that the runner's in-process session
+    also connects to (``mmpa monitor`` listens on ``tcp/127.0.0.1:7448`` for a simulated robot);
+    zenoh retries in the background, so a monitor may start before or after the run."""
 
     seed: int | None = None
     parking_error_xy_yaw: tuple[float, float, float] | None = None
     realtime: bool = False
     world: Path | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    monitor_connect: tuple[str, ...] = ()
 
     def world_overrides(self) -> dict[str, Any]:
         over: dict[str, Any] = dict(self.extra)
@@ -52,7 +56,6 @@ class RobotConnection:
     timeout_s: float
     is_sim: bool
     world: Any = None                # the in-process SimWorld, when simulated
-    _publisher: Any = None
 
     def truth(self, **request: Any) -> dict[str, Any] | None:
         """Ground truth from the simulator over the bus (None on a real robot)."""
@@ -62,11 +65,6 @@ class RobotConnection:
         from drivers.bus.session import request as bus_request
 
         return bus_request(self.session, protocol.sim_truth_key(self.robot_id), request, self.timeout_s)
-
-    def publish_status(self, status: dict[str, Any]) -> None:
-        """Publish the tree status on ``mmpa/<robot>/runner/status`` (JSON)."""
-        if self._publisher is not None:
-            self._publisher.put(json.dumps({"v": 1, **status}))
 
 
 def _sim_world(cfg: RobotConfig, sim: SimOptions):
@@ -113,30 +111,52 @@ def serve_sim_robot(session, robot_id: str, world, deadman_s: float | None = Non
         yield
 
 
+#: how often the runner's session retries a monitor endpoint nobody listens on yet (ms)
+MONITOR_RETRY = {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}
+
+
+@contextmanager
+def _open_sim_sessions(monitor_connect: tuple[str, ...]) -> Iterator[tuple[Any, Any]]:
+    """The simulator's server session and the runner's session (connected to it, and to the
+    monitors' loopback endpoints), both closed on exit. Raises BusConfigError for a monitor endpoint
+    beyond loopback, BusError when the pair does not connect."""
+    from drivers.bus.session import BusConfigError, BusError, is_loopback_endpoint, loopback_pair, open_session, wait_connected
+
+    outside = [ep for ep in monitor_connect if not is_loopback_endpoint(ep)]
+    if outside:
+        raise BusConfigError(f"monitor endpoint(s) {', '.join(outside)}: a simulated run connects to monitors on loopback only")
+    server_cfg, client_cfg = loopback_pair()
+    if monitor_connect:
+        client_cfg = client_cfg.model_copy(update={"connect": [*(client_cfg.connect or []), *monitor_connect],
+                                                   "settings": {"connect/retry": MONITOR_RETRY}})
+    with open_session(server_cfg) as server, open_session(client_cfg) as client:
+        if not wait_connected(client, 10.0):
+            raise BusError("loopback sessions did not connect within 10.0 s")
+        yield server, client
+
+
 @contextmanager
 def connect_robot(cfg: RobotConfig, sim: SimOptions | None = None) -> Iterator[RobotConnection]:
     """Reach the robot's drivers (in simulation start them first) and claim control of the
     arm and the base. Everything is released and closed on exit. Raises
     ``RobotConnectionError`` when a driver is not alive, ``drivers.bus.control.NotInControl``
     when another runner holds the robot."""
-    from drivers.bus import messages as protocol
     from drivers.bus.client import connect_clients
     from drivers.bus.control import claim_control
-    from drivers.bus.session import open_loopback_pair, open_session
+    from drivers.bus.session import open_session
 
     timeout_s = cfg.request_timeout_s
     with ExitStack() as stack:
         world = None
         if cfg.kind == "sim":
-            world = _sim_world(cfg, sim or SimOptions())
-            server, session = stack.enter_context(open_loopback_pair())
+            sim = sim or SimOptions()
+            world = _sim_world(cfg, sim)
+            server, session = stack.enter_context(_open_sim_sessions(sim.monitor_connect))
             stack.enter_context(serve_sim_robot(server, cfg.robot_id, world))
         else:
             from mmpa_bt.app.bus_profile import bus_config_for
 
             session = stack.enter_context(open_session(bus_config_for(cfg, "runner")))
-        publisher = session.declare_publisher(protocol.runner_status_key(cfg.robot_id))
-        stack.callback(publisher.undeclare)
         clients = connect_clients(session, cfg.robot_id, timeout_s=timeout_s)
         stack.callback(clients.close)
         missing = clients.wait_alive(timeout_s)
@@ -148,4 +168,4 @@ def connect_robot(cfg: RobotConfig, sim: SimOptions | None = None) -> Iterator[R
         claim = stack.enter_context(claim_control(session, cfg.robot_id, drivers=("arm", "base"), timeout_s=timeout_s))
         clients.use_claim(claim.claim_id)
         yield RobotConnection(robot_id=cfg.robot_id, clients=clients, session=session, timeout_s=timeout_s,
-                              is_sim=world is not None, world=world, _publisher=publisher)
+                              is_sim=world is not None, world=world)

@@ -14,8 +14,8 @@ import signal
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
+from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -43,10 +43,13 @@ class InvalidTask(TaskDefinitionError):
 
 @dataclass
 class RunOptions:
-    """How to run: tick period (s), overall deadline (s)."""
+    """How to run: tick period (s), overall deadline (s); extra py_trees pre- and post-tick
+    handlers (``handler(tree)``, e.g. a timing probe; post-tick ones run after the run stream's)."""
 
     tick_period_s: float = 0.01
     deadline_s: float = 900.0
+    pre_tick: tuple[Callable[[Any], None], ...] = ()
+    post_tick: tuple[Callable[[Any], None], ...] = ()
 
 
 @dataclass
@@ -163,16 +166,22 @@ def signals_deferred(printer: ProgressPrinter) -> Iterator[None]:
 
 
 def tick_until_done(root: py_trees.behaviour.Behaviour, *, printer: ProgressPrinter,
-                    stop_arm, options: RunOptions, publish=None) -> tuple[str, str | None, str | None]:
+                    stop_arm, options: RunOptions, publish=None,
+                    post_tick: tuple[Callable[[Any], None], ...] = ()) -> tuple[str, str | None, str | None]:
     """Tick ``root`` until it leaves RUNNING. Returns (status, reason, message).
 
     Ctrl-C, SIGTERM (with :func:`handle_signals`) or the deadline halt the tree (every
     running behaviour's terminate stops what it started) and then stop the arm once more,
     whatever the tree did. ``stop_arm()`` returns None, or what went wrong: a failed stop
-    makes the reason ``EXECUTION_FAULT``, never a quiet success.
+    makes the reason ``EXECUTION_FAULT``, never a quiet success. ``post_tick``: handlers run
+    after every tick (the run stream's), before ``options.post_tick``.
     """
     tree = py_trees.trees.BehaviourTree(root)
+    for handler in options.pre_tick:
+        tree.add_pre_tick_handler(handler)
     tree.add_post_tick_handler(_StatusWatcher(root, printer, publish))
+    for handler in (*post_tick, *options.post_tick):
+        tree.add_post_tick_handler(handler)
     deadline = time.monotonic() + options.deadline_s
     halted: tuple[Reason, str] | None = None
     try:
@@ -291,13 +300,15 @@ def run_task(task_path: Path, cfg, *, out_dir: Path | None, sim_options=None,
     outcome, reported like a failed run. ``report.json`` is written before the bus
     sessions close, so a hung peer cannot cost it.
     """
-    from behaviors.blackboard import init_blackboard
+    from behaviors.blackboard import KEYS, init_blackboard
     from behaviors.context import RobotContext
     from drivers.interfaces import DriverError
+    from mmpa_bt.app.arm_kinematics import robot_kinematics
     from mmpa_bt.app.connection import RobotConnectionError, connect_robot
     from mmpa_bt.app.report import RunReport
+    from mmpa_bt.app.run_images import CaptureTap
+    from mmpa_bt.app.run_stream import NoStream, RunStream
     from mmpa_bt.app.tree import NODE_TYPES, build_tree
-    from mmpa_bt.kinematics import kinematics_for
     from mmpa_bt.task.bundle import BundleError, load_bundle
     from mmpa_bt.task.taskfile import load_task
 
@@ -324,14 +335,29 @@ def run_task(task_path: Path, cfg, *, out_dir: Path | None, sim_options=None,
                          ipe=ipe if ipe is not None else ipe_section(), motions=motions or [], truth=truth).as_dict()
 
     try:
-        with connect_robot(cfg, sim_options) as conn:
+        with connect_robot(cfg, sim_options) as conn, ExitStack() as streaming:
             arm = conn.clients.arm
-            ctx = RobotContext(arm=arm, camera=conn.clients.camera, base=conn.clients.base,
-                               kinematics=kinematics_for(cfg.arm_model), bundle=bundle,
+            camera = CaptureTap(conn.clients.camera)    # the monitor's pictures of the IPE captures
+            sinks: list[Callable[[dict], None]] = [printer.event]
+
+            def on_event(ev: dict) -> None:
+                for sink in sinks:
+                    sink(ev)
+
+            ctx = RobotContext(arm=arm, camera=camera, base=conn.clients.base,
+                               kinematics=robot_kinematics(arm, cfg.arm_model), bundle=bundle,
                                T_tcp_camera=cfg.T_tcp_camera, named_poses=cfg.named_pose_arrays(),
                                limits=joint_limits_for(cfg), registration_config=registration_config,
-                               on_event=printer.event)
+                               on_event=on_event)
             root = build_tree(spec, ctx)
+            try:
+                stream: RunStream | NoStream = streaming.enter_context(
+                    RunStream(conn.session, cfg.robot_id, spec, root, blackboard_keys=list(KEYS), capture_tap=camera,
+                              bundle=bundle))
+            except Exception as exc:    # monitoring must never cost a run
+                printer.line(f"[yellow]not publishing the run for monitors[/yellow]: {exc}")
+                stream = NoStream()
+            sinks.append(stream.event)
             printer.beta = _ipe_beta(spec)
             if any(node.type == "ipe" for node in spec.nodes()):
                 t_prep = time.monotonic()
@@ -349,7 +375,7 @@ def run_task(task_path: Path, cfg, *, out_dir: Path | None, sim_options=None,
                     return str(exc)
 
             status, reason, message = tick_until_done(root, printer=printer, stop_arm=stop_arm,
-                                                      options=options, publish=conn.publish_status)
+                                                      options=options, post_tick=(stream.post_tick,))
             with signals_deferred(printer):
                 truth: dict[str, Any] | None = None
                 if conn.is_sim:
@@ -363,7 +389,7 @@ def run_task(task_path: Path, cfg, *, out_dir: Path | None, sim_options=None,
                 if out_dir is not None:
                     write_json_atomic(Path(out_dir) / REPORT_NAME, report)
                 try:
-                    conn.publish_status({"root": status.upper(), "reason": reason, "done": True})
+                    stream.finish(status, reason, message, seconds=report["seconds"])
                 except Exception as exc:
                     printer.line(f"[yellow]could not publish the final status[/yellow]: {exc}")
     except (RobotConnectionError, DriverError) as exc:   # not reached, or not ours: an outcome

@@ -229,6 +229,26 @@ def test_a_monitor_reads_state_and_status_but_a_stranger_reads_nothing(stack):
     pub.undeclare()
 
 
+def test_a_late_monitor_may_ask_the_runner_for_its_snapshot_but_a_stranger_may_not(stack):
+    """The runner answers queries on runner/snapshot and runner/images (a page opened late gets the
+    whole picture at once); the router lets the monitor role ask, and no one else but the runner."""
+    monitor, stranger, runner = stack.open("monitor"), stack.open("stranger"), stack.open("runner")
+    keys = (protocol.runner_snapshot_key(ROBOT), protocol.runner_images_key(ROBOT))
+    qs = [runner.declare_queryable(k, lambda q: q.reply(q.key_expr, b'{"v": 1}')) for k in keys]
+    try:
+        for key in keys:
+            deadline = time.monotonic() + 5
+            got = _replies(monitor, key)
+            while not got and time.monotonic() < deadline:     # the queryable's declaration propagates
+                got = _replies(monitor, key)
+            assert len(got) == 1, key
+            assert _replies(stranger, key) == [], key
+        assert _replies(monitor, protocol.key(ROBOT, "arm", "move_joints"), {}) == []   # still no commands
+    finally:
+        for q in qs:
+            q.undeclare()
+
+
 @pytest.mark.parametrize("stem", ["monitor", "stranger", "other-arm", "camera"])
 def test_an_impostor_arm_is_refused_by_the_router(stack, stem):
     impostor = stack.open(stem)
