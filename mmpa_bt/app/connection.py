@@ -56,6 +56,19 @@ class RobotConnection:
     timeout_s: float
     is_sim: bool
     world: Any = None                # the in-process SimWorld, when simulated
+    claim: Any = None                # drivers.bus.control.ControlClaim: this connection's hold on arm + base
+
+    def reclaim(self) -> None:
+        """Claim the arm and the base anew after the drivers ended this connection's claim (its
+        liveliness token lapsed, e.g. a process starved past the zenoh lease): the old claim is
+        closed, a new one made and the clients use it. A motion that was stopped stays stopped.
+        Raises ``NotInControl`` when another runner holds them meanwhile."""
+        from drivers.bus.control import claim_control
+
+        if self.claim is not None:
+            self.claim.close()
+        self.claim = claim_control(self.session, self.robot_id, drivers=("arm", "base"), timeout_s=self.timeout_s)
+        self.clients.use_claim(self.claim.claim_id)
 
     def truth(self, **request: Any) -> dict[str, Any] | None:
         """Ground truth from the simulator over the bus (None on a real robot)."""
@@ -165,7 +178,9 @@ def connect_robot(cfg: RobotConfig, sim: SimOptions | None = None) -> Iterator[R
                                        f"(robot {cfg.robot_id!r}; are the drivers running?)")
         # exclusive control of the moving drivers (NotInControl when another runner holds
         # them); released first on exit, before the clients and sessions close
-        claim = stack.enter_context(claim_control(session, cfg.robot_id, drivers=("arm", "base"), timeout_s=timeout_s))
-        clients.use_claim(claim.claim_id)
-        yield RobotConnection(robot_id=cfg.robot_id, clients=clients, session=session, timeout_s=timeout_s,
-                              is_sim=world is not None, world=world)
+        conn = RobotConnection(robot_id=cfg.robot_id, clients=clients, session=session, timeout_s=timeout_s,
+                               is_sim=world is not None, world=world,
+                               claim=claim_control(session, cfg.robot_id, drivers=("arm", "base"), timeout_s=timeout_s))
+        stack.callback(lambda: conn.claim.close())         # the claim of the moment (reclaim() replaces it)
+        clients.use_claim(conn.claim.claim_id)
+        yield conn

@@ -240,6 +240,7 @@ def _site_block(bench: SiteBench, world: WorldChoice, variant: IPEVariant, recs:
     figs.update({"scene": world.scene, "world_note": world.note,
                  "alpha": {"translation_m": variant.alpha_translation_m, "rotation_deg": variant.alpha_rotation_deg},
                  "beta": variant.beta, "teach_seconds": bench.teach_seconds,
+                 "control_reclaims": bench.reclaims,     # trials run again after the drivers ended the claim
                  "teach_localisation_error_xyzrpy": bench.teach_localisation_error_xyzrpy})
     fn = bench.register_fn
     if fn is not None:      # the paper's pipeline: how often it ran, at which voxel, its one-off preparation

@@ -146,7 +146,8 @@ def site_figures(trials: list[dict[str, Any]]) -> dict[str, Any]:
 
 #: keys whose values are wall-clock timings (left out when two runs are compared)
 TIMING_KEYS = frozenset({"register_s_median", "register_s", "seconds", "teach_seconds", "wall_s", "started", "finished",
-                         "compute_s", "total_s", "compute_median", "total_median", "prepare_seconds"})
+                         "compute_s", "total_s", "compute_median", "total_median", "prepare_seconds",
+                         "control_reclaims", "reclaimed_control"})   # the last two: the machine's load, not the method
 
 
 def strip_timings(obj: Any) -> Any:

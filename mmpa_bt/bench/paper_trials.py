@@ -216,6 +216,7 @@ class SiteBench:
         self._stack: contextlib.ExitStack | None = None
         self._task_files: dict[str, Path] = {}
         self.teach_seconds = 0.0
+        self.reclaims = 0                 # claims made anew after the drivers ended the bench's (see trial)
 
     # ------------------------------------------------------------------ lifecycle
     def __enter__(self) -> Self:
@@ -404,6 +405,19 @@ class SiteBench:
 
     # ------------------------------------------------------------------ a trial
     def trial(self, trial: int, variant: IPEVariant, *, baselines: bool = True) -> dict[str, Any]:
+        """One trial (:meth:`_trial_once`). When the drivers ended the bench's claim meanwhile (its
+        token lapsed: a starved machine), the run fails NOT_IN_CONTROL without moving, which says
+        nothing about IPE: the bench claims the drivers anew and runs the trial again, once; the
+        record says so (``reclaimed_control``) and ``self.reclaims`` counts it."""
+        record = self._trial_once(trial, variant, baselines=baselines)
+        if record["ipe"].get("reason") == "NOT_IN_CONTROL":
+            self.conn.reclaim()
+            self.reclaims += 1
+            record = self._trial_once(trial, variant, baselines=baselines)
+            record["reclaimed_control"] = True
+        return record
+
+    def _trial_once(self, trial: int, variant: IPEVariant, *, baselines: bool = True) -> dict[str, Any]:
         """One trial: park with the drawn error, IPE + execute, then the baselines on that pose."""
         from mmpa_bt.evaluation import estimate_errors
 
