@@ -78,18 +78,24 @@ def test_the_guess_ipe_gives_does_not_change_a_right_answer(sequences):
     assert E_t(T_gt, guessed.T_target_source) < 0.007   # measured 3.1 mm
 
 
-def test_the_target_image_decides_between_methods_that_disagree(sequences):
-    """fr3/teddy 12 -> 16 (7 deg): FGR + ICP settle 58 mm off with fitness 0.94, while the image
-    stage's estimate, refined, stays near the truth. Seen from the taught camera, the wrong pose's
-    points miss the taught depth and its intensities no longer line up: the image estimate wins
-    and is accepted (before the cross-check the wrong one was: a silent error)."""
-    result, T_gt = _register(sequences, "fr3_teddy", 12, 16)
+# fr3/teddy at 5-10 deg: (target, source, E_t bound m); measured by the real suite 4.8 / 8.6 / 14.5 mm
+# (the paper's pipeline 67 / 82 / 82 mm off there, and claiming it)
+ARBITRATED = [(12, 16, 0.015), (12, 17, 0.02), (10, 15, 0.03)]
+
+
+@pytest.mark.parametrize(("target", "source", "max_E_t"), ARBITRATED)
+def test_the_target_image_decides_between_methods_that_disagree(sequences, target, source, max_E_t):
+    """FGR + ICP settle 5-9 cm off with a fitness above 0.9, while the image stage's estimate,
+    refined, stays near the truth. Seen from the taught camera, the wrong pose's points miss the
+    taught depth and its intensities no longer line up: the image estimate wins and is accepted
+    (before the cross-check the wrong one was: a silent error)."""
+    result, T_gt = _register(sequences, "fr3_teddy", target, source)
     assert result.converged, result.failure
     assert result.global_method == "image"
     a = result.arbitration
     assert a is not None and a["methods"] == ["fgr", "image"] and a["winner"] == "image"
-    assert a["correlation"][1] - a["correlation"][0] > 0.06            # measured 0.11-0.13
-    assert E_t(T_gt, result.T_target_source) < 0.03                     # measured 12-15 mm
+    assert a["correlation"][1] - a["correlation"][0] > 0.05            # measured 0.06-0.14
+    assert E_t(T_gt, result.T_target_source) < max_E_t
 
 
 def test_without_a_clear_winner_disagreeing_methods_are_refused(sequences):
