@@ -11,7 +11,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -29,6 +29,14 @@ RegisterFn = Callable[..., "RegistrationResult"]
 EventSink = Callable[[dict], None]
 
 
+class IterationRecorder(Protocol):
+    """Where IPE hands what it registered at each iteration (the run's flight record,
+    mmpa_bt.app.record): the frame and the iteration's poses, registration and verdict (``data``:
+    the keys of ``captures/ipe-kKK.json``; 4x4 transforms as arrays, metres, radians)."""
+
+    def on_iteration(self, frame: Any, data: dict[str, Any]) -> None: ...
+
+
 @dataclass
 class RobotContext:
     """Shared, read-only inputs of the behaviours of one run.
@@ -37,6 +45,7 @@ class RobotContext:
     used, so building a tree does not load open3d); tests inject a fake.
     ``prepared_reference``: the taught reference prepared for registration once per run
     (built by :meth:`registration_target` on first use, from the bundle's cache when valid).
+    ``recorder``: the run's flight record (None: nothing is recorded, nothing else changes).
     """
 
     arm: ArmClient
@@ -52,6 +61,7 @@ class RobotContext:
     register_fn: RegisterFn | None = None
     clock: Callable[[], float] = field(default=time.monotonic)
     prepared_reference: PreparedReference | None = None
+    recorder: IterationRecorder | None = None
 
     def __post_init__(self) -> None:
         self.T_tcp_camera = np.asarray(self.T_tcp_camera, dtype=float)

@@ -58,15 +58,18 @@ from mmpa_bt.task.nodes import IPEParams, NodeKind, NodeType
 IPE_SPEED_SCALE = 0.5
 #: joint distance (rad, max-abs) below which the arm is already at the goal: no motion
 AT_GOAL_RAD = 1e-6
+#: the registration's initial guess: the camera was sent where it should see the taught view
+INIT_T_TARGET_SOURCE = np.eye(4)
 
 
 @dataclass
 class _Capture:
-    """What the worker thread returns: the frame's valid pixel count and the registration."""
+    """What the worker thread returns: the frame's valid pixel count, the registration and the frame."""
 
     valid_count: int
     result: Any            # RegistrationResult | None (None for an empty frame)
     wall_s: float
+    frame: Any = None      # the RGBDFrame registered (for the run's recorder)
 
 
 class IPEIteration(RobotBehaviour):
@@ -204,9 +207,9 @@ class IPEIteration(RobotBehaviour):
 
             return _Capture(valid, RegistrationResult(T_target_source=None, fitness=0.0, inlier_rmse=0.0,
                                                       converged=False, failure=f"taught reference unusable: {exc}",
-                                                      seconds=time.perf_counter() - t0), time.perf_counter() - t0)
-        result = self.ctx.register(frame, target, config=self.ctx.registration_config, init_T_target_source=np.eye(4))
-        return _Capture(valid, result, time.perf_counter() - t0)
+                                                      seconds=time.perf_counter() - t0), time.perf_counter() - t0, frame)
+        result = self.ctx.register(frame, target, config=self.ctx.registration_config, init_T_target_source=INIT_T_TARGET_SOURCE.copy())
+        return _Capture(valid, result, time.perf_counter() - t0, frame)
 
     def _search_on(self, k: int, failure: str | None) -> Status:
         """The scene was not recognised from this view: record it; look from the next search view
@@ -224,6 +227,39 @@ class IPEIteration(RobotBehaviour):
         return self.fail(Reason.IPE_REGISTRATION_FAILED,
                          f"iteration {k}: registration failed: {failure}"
                          + (f" (scene not recognised from any search view: {tried} deg)" if len(views) > 1 else ""))
+
+    def _search_views_left(self) -> int | None:
+        """How many search views remain after this one (None once the scene is recognised)."""
+        if self.search_yaw_deg is None:
+            return None
+        return len(search_yaw_views(self.params.search_yaw_deg)) - len(self.bb.ipe_search) - 1
+
+    def _record(self, capture: _Capture, verdict: str, dT_C: np.ndarray | None = None,
+                dT_B: np.ndarray | None = None) -> None:
+        """Hand this iteration to the run's recorder (``ctx.recorder``; none: nothing happens). A
+        recorder that fails costs the run nothing: an ``ipe_record_failed`` event says so."""
+        recorder = self.ctx.recorder
+        if recorder is None or capture.frame is None:
+            return
+        try:
+            result = capture.result
+            T = getattr(result, "T_target_source", None)
+            T_base_tcp = self.ctx.kinematics.fk(self.q_capture)
+            p, bound = self.params.alpha, self.params.max_base_offset
+            recorder.on_iteration(capture.frame, {
+                "k": self.k, "q_capture": np.asarray(self.q_capture, dtype=float).tolist(),
+                "T_base_tcp": T_base_tcp, "T_base_camera_k": T_base_tcp @ self.ctx.T_tcp_camera,
+                "T_base_camera_0": self.T_base_camera_0, "init_T_target_source": INIT_T_TARGET_SOURCE,
+                "T_target_source": None if T is None else np.asarray(T, dtype=float),
+                "converged": bool(result.converged), "degenerate": bool(getattr(result, "degenerate", False)),
+                "failure": result.failure, "fitness": float(result.fitness),
+                "inlier_rmse": float(getattr(result, "inlier_rmse", 0.0)),
+                "dT_C": dT_C, "dT_B": dT_B, "verdict": verdict,
+                "alpha": {"translation_m": p.translation_m, "rotation_deg": p.rotation_deg},
+                "max_base_offset": {"translation_m": bound.translation_m, "tilt_deg": bound.tilt_deg},
+                "search_yaw_deg": self.search_yaw_deg, "search_views_left": self._search_views_left()})
+        except Exception as exc:        # the record must never cost the run
+            self.emit("ipe_record_failed", k=self.k, error=f"{type(exc).__name__}: {exc}")
 
     def _abandon_worker(self) -> None:
         if self._future is not None:
@@ -246,12 +282,15 @@ class IPEIteration(RobotBehaviour):
         register_s = float(getattr(result, "seconds", capture.wall_s))
         if getattr(result, "degenerate", False):      # before `converged`: a degenerate result is not converged
             weak = "; ".join(getattr(result, "weak_directions", []) or [])
+            self._record(capture, "degenerate")
             self.emit("ipe_iteration", k=k, converged=False, fitness=float(result.fitness),
                       register_s=register_s, failure=result.failure, degenerate=True)
             return self.fail(Reason.IPE_DEGENERATE,
                              f"iteration {k}: registration is degenerate (the view does not constrain all 6 DoF"
                              + (f": {weak})" if weak else ")"))
         if not result.converged:
+            left = self._search_views_left()
+            self._record(capture, "search" if left else "registration_failed")
             self.emit("ipe_iteration", k=k, converged=False, fitness=float(result.fitness),
                       register_s=register_s, failure=result.failure)
             if self.search_yaw_deg is not None:
@@ -261,6 +300,7 @@ class IPEIteration(RobotBehaviour):
         T_base_camera_k = self.ctx.kinematics.fk(self.q_capture) @ self.ctx.T_tcp_camera
         dT_B = update_base_offset(T_base_camera_k, dT_C, self.T_base_camera_0)
         if (implausible := implausible_base_offset(dT_B, self.params.max_base_offset)) is not None:
+            self._record(capture, "implausible", dT_C, dT_B)
             self.emit("ipe_iteration", k=k, converged=False, fitness=float(result.fitness),
                       register_s=register_s, failure=implausible)
             return self.fail(Reason.IPE_REGISTRATION_FAILED, f"iteration {k}: {implausible}")
@@ -269,6 +309,7 @@ class IPEIteration(RobotBehaviour):
         dT_C_xyzrpy = xyzrpy_from_T(dT_C).tolist()
         p = self.params.alpha
         converged = bool(camera_offset_within(dT_C, p))
+        self._record(capture, "converged" if converged else "not_converged", dT_C, dT_B)
         record = {"k": k, "dT_C": dT_C_xyzrpy, "translation_m": translation_m, "rotation_deg": rotation_deg,
                   "fitness": float(result.fitness), "inlier_rmse": float(result.inlier_rmse),
                   "register_s": register_s, "dT_B": dT_B.tolist(), "converged": converged,
