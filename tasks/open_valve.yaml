@@ -1,3 +1,4 @@
+# yaml-language-server: $schema=../schemas/task.schema.json
 version: 1
 task: open_valve
 bundle: open_valve.bundle            # relative to this file

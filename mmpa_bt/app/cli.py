@@ -81,6 +81,7 @@ PARK_OPT = typer.Option(None, "--parking-error",
                         help="park the simulated base X,Y,YAW (m, m, deg) off the taught pose instead of drawing it")
 REALTIME_OPT = typer.Option(False, "--realtime", help="simulate motion in real time (default: faster)")
 QUIET_OPT = typer.Option(False, "--quiet", "-q", help="print only the outcome")
+NO_RECORD_OPT = typer.Option(False, "--no-record", help="write no flight record (record/, run.rrd) beside report.json")
 MONITOR_CONNECT_OPT = typer.Option(MONITOR_ENDPOINT, "--monitor-connect",
                                    help="simulated robot: the loopback endpoint of `mmpa monitor` that the run also "
                                         "connects to (retried in the background; empty: none)")
@@ -141,7 +142,7 @@ def _install_sigint_as_keyboard_interrupt() -> None:
 
 
 def _run(task: Path, cfg, out: Path | None, seed, parking_error, realtime, quiet,
-         monitor_connect: tuple[str, ...] = (MONITOR_ENDPOINT,)) -> int:
+         monitor_connect: tuple[str, ...] = (MONITOR_ENDPOINT,), record: bool = True) -> int:
     from mmpa_bt.app.connection import SimOptions
     from mmpa_bt.app.progress import ProgressPrinter
     from mmpa_bt.app.runner import run_task
@@ -150,7 +151,7 @@ def _run(task: Path, cfg, out: Path | None, seed, parking_error, realtime, quiet
     sim = SimOptions(seed=seed, parking_error_xy_yaw=parking_error, realtime=realtime, monitor_connect=monitor_connect)
     _install_sigint_as_keyboard_interrupt()
     try:
-        outcome = run_task(task, cfg, out_dir=out, sim_options=sim, printer=printer)
+        outcome = run_task(task, cfg, out_dir=out, sim_options=sim, printer=printer, record=record)
     except TaskDefinitionError as exc:   # the task file (InvalidTask): one problem a line
         for line in getattr(exc, "problems", None) or [exc]:
             _err(str(line))
@@ -173,6 +174,8 @@ def _run(task: Path, cfg, out: Path | None, seed, parking_error, realtime, quiet
         c.print(f"truth: path error mean {pe['mean']:.3f} mm, max {pe['max']:.3f} mm over {pe['samples']} samples")
     if out is not None:
         c.print(f"report: {Path(out) / 'report.json'}")
+        if record and (Path(out) / "run.rrd").is_file():
+            c.print(f"flight record: {Path(out) / 'record'}, {Path(out) / 'run.rrd'} (mmpa replay {out})")
     return outcome.exit_code
 
 
@@ -180,11 +183,13 @@ def _run(task: Path, cfg, out: Path | None, seed, parking_error, realtime, quiet
 def run(task: Path, robot: Path | None = ROBOT_OPT,
         out: Path | None = typer.Option(None, "--out", help="directory for report.json"),
         seed: int | None = SEED_OPT, parking_error: str | None = PARK_OPT,
-        realtime: bool = REALTIME_OPT, quiet: bool = QUIET_OPT, monitor_connect: str = MONITOR_CONNECT_OPT) -> None:
-    """Run a task: exit 0 on success, 1 on task failure, 2 on a bad task file or bundle."""
+        realtime: bool = REALTIME_OPT, quiet: bool = QUIET_OPT, monitor_connect: str = MONITOR_CONNECT_OPT,
+        no_record: bool = NO_RECORD_OPT) -> None:
+    """Run a task: exit 0 on success, 1 on task failure, 2 on a bad task file or bundle. With --out
+    the run leaves its flight record beside report.json (record/, run.rrd; `mmpa replay` reads it)."""
     cfg = _robot(robot)
     raise typer.Exit(_run(task, cfg, out, seed, _parse_parking_error(parking_error), realtime, quiet,
-                          _monitor_endpoints(monitor_connect)))
+                          _monitor_endpoints(monitor_connect), record=not no_record))
 
 
 def _teach(name: str, cfg, out_dir: Path, scripted: str, seed, quiet) -> object:
@@ -232,7 +237,7 @@ def teach(name: str, robot: Path | None = ROBOT_OPT,
 @app.command()
 def demo(out: Path | None = typer.Option(None, "--out", help="directory for the task, its bundle and report.json"),
          seed: int | None = SEED_OPT, parking_error: str | None = PARK_OPT,
-         realtime: bool = REALTIME_OPT, quiet: bool = QUIET_OPT) -> None:
+         realtime: bool = REALTIME_OPT, quiet: bool = QUIET_OPT, no_record: bool = NO_RECORD_OPT) -> None:
     """Teach a demo task in simulation, then run it (the whole loop of the paper)."""
     pe = _parse_parking_error(parking_error)
     cfg = _robot(None)
@@ -243,7 +248,7 @@ def demo(out: Path | None = typer.Option(None, "--out", help="directory for the 
         out = Path(tmp.name)
     try:
         result = _teach("demo_valve", cfg, out, "valve", seed, quiet)
-        code = _run(result.task_file, cfg, out, seed, pe, realtime, quiet)
+        code = _run(result.task_file, cfg, out, seed, pe, realtime, quiet, record=not no_record)
     finally:
         if tmp is not None:
             tmp.cleanup()
@@ -548,12 +553,14 @@ def bench_paper(site: str = typer.Option("site1", "--site", help="site1, site2, 
                                                       "every IPE iteration)"),
                 world: str = typer.Option("calibrated", "--world",
                                           help="calibrated (the error budget of a real robot) or ideal (none of it)"),
+                robot: Path | None = typer.Option(None, "--robot", help="the simulated robot's config (default "
+                                                  "configs/robots/sim.yaml), e.g. with a calibrated hand-eye"),
                 out: Path = typer.Option(Path("out/bench-paper"), "--out")) -> None:
     """The paper's experiments on the simulator, with its figures beside ours."""
     from mmpa_bt.bench.paper import run_cli
 
     raise typer.Exit(run_cli(site=site, trials=trials, seed=seed, ablation=ablation, out=out,
-                             registration=registration, world=world))
+                             registration=registration, world=world, robot=robot))
 
 
 @bench_app.command("faults")
@@ -614,6 +621,45 @@ def doctor(robot: Path | None = ROBOT_OPT,
     else:
         print_table(report, _console())
     raise typer.Exit(report.exit_code())
+
+
+schema_app = typer.Typer(no_args_is_help=True, help="JSON Schemas of mmpa's files, for editors (completion, errors).")
+app.add_typer(schema_app, name="schema")
+
+
+@schema_app.command("task")
+def schema_task() -> None:
+    """Print the JSON Schema of task files (committed as schemas/task.schema.json)."""
+    from mmpa_bt.app.task_schema import schema_text
+
+    sys.stdout.write(schema_text())
+
+
+@app.command()
+def replay(run_dir: Path = typer.Argument(..., help="a run's --out directory (report.json, record/)"),
+           config: Path | None = typer.Option(None, "--config", help="YAML of RegistrationConfig fields to change "
+                                                                      "(over the recorded config)")) -> None:
+    """Re-run registration and the IPE update on a run's recorded captures: exit 0 when every
+    T_target_source / dT_C (to 1e-9) and verdict is reproduced (recorded config) or no verdict
+    changed (--config), 1 otherwise, 2 when the record or its bundle changed or is incomplete."""
+    from mmpa_bt.app.replay import load_config_overrides, replay_run
+
+    try:
+        overrides = load_config_overrides(config) if config is not None else None
+        outcome = replay_run(run_dir, overrides, config_source=str(config))
+    except (TaughtDataError, ConfigurationError) as exc:
+        _err(str(exc))
+        raise typer.Exit(2) from None
+    c = _console()
+    c.print(f"replay of {run_dir} with {'the recorded' if outcome.same_config else 'a changed'} registration config:",
+            highlight=False)
+    for it in outcome.iterations:
+        c.print(it.line(), highlight=False, markup=False)
+    changed = sum(it.verdict_changed for it in outcome.iterations)
+    reproduced = sum(it.reproduced for it in outcome.iterations)
+    c.print(f"{len(outcome.iterations)} iteration(s): {reproduced} reproduced, {changed} verdict(s) changed",
+            highlight=False)
+    raise typer.Exit(outcome.exit_code)
 
 
 def main() -> None:

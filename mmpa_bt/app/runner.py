@@ -14,6 +14,7 @@ import signal
 import tempfile
 import threading
 import time
+import uuid
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
@@ -290,11 +291,53 @@ def truth_section(conn, bundle, path_motion_id: str | None, dT_B_est: np.ndarray
     return out
 
 
+def _open_recorder(out_dir: Path, printer: ProgressPrinter, t0: float, **manifest: Any):
+    """The run's flight recorder under ``out_dir`` (mmpa_bt.app.record; events timed from ``t0``, the
+    run's start on ``time.monotonic``), or None when it cannot start (said on the terminal: the
+    record must never cost the run)."""
+    from mmpa_bt.app.record import RunRecorder, build_manifest
+
+    try:
+        return RunRecorder(Path(out_dir), build_manifest(**manifest), t0=t0)
+    except Exception as exc:
+        printer.line(f"[yellow]warning: no flight record[/yellow]: {type(exc).__name__}: {exc}")
+        return None
+
+
+def _finish_recorder(recorder, printer: ProgressPrinter, status: str, reason: str | None, message: str | None,
+                     seconds: float | None) -> None:
+    """Close the record (final event, checksums); an incomplete one is a warning, never a failure."""
+    if recorder is None:
+        return
+    try:
+        complete = recorder.finish(status, reason, message, seconds)
+    except Exception as exc:
+        printer.line(f"[yellow]warning: the flight record is incomplete[/yellow]: {type(exc).__name__}: {exc}")
+        return
+    if not complete:
+        printer.line(f"[yellow]warning: the flight record is incomplete[/yellow]: {'; '.join(recorder.warnings)}")
+
+
+def _write_rrd(out_dir: Path, printer: ProgressPrinter, bundle, report: dict[str, Any], paths, planned) -> None:
+    """``run.rrd`` from the finished record (a failure is a warning)."""
+    from mmpa_bt.app.record import RECORD_DIR
+
+    try:
+        from mmpa_bt.app.record_rrd import write_run_rrd
+
+        write_run_rrd(Path(out_dir) / RECORD_DIR, bundle, report, paths=paths, planned=planned)
+    except Exception as exc:
+        printer.line(f"[yellow]warning: could not write run.rrd[/yellow]: {type(exc).__name__}: {exc}")
+
+
 def run_task(task_path: Path, cfg, *, out_dir: Path | None, sim_options=None,
              printer: ProgressPrinter | None = None, options: RunOptions | None = None,
-             registration_config=None) -> RunOutcome:
+             registration_config=None, record: bool = True) -> RunOutcome:
     """Validate, connect, claim, build, tick, report. Raises ``InvalidTask`` (or
     ``BundleError``) before any driver is contacted when the task or its bundle is bad.
+
+    With ``out_dir`` and ``record`` the run leaves its flight record beside ``report.json``:
+    ``record/`` (mmpa_bt.app.record) and ``run.rrd`` (mmpa_bt.app.record_rrd).
 
     A robot that cannot be reached or claimed (``DRIVER_LOST``, ``NOT_IN_CONTROL``) is an
     outcome, reported like a failed run. ``report.json`` is written before the bus
@@ -326,6 +369,8 @@ def run_task(task_path: Path, cfg, *, out_dir: Path | None, sim_options=None,
     t0 = time.monotonic()
     init_blackboard()
     paths = None
+    planned = None
+    recorder = None
     report: dict[str, Any] | None = None
 
     def make_report(status: str, reason: str | None, message: str | None, ipe=None, motions=None,
@@ -358,6 +403,16 @@ def run_task(task_path: Path, cfg, *, out_dir: Path | None, sim_options=None,
                 printer.line(f"[yellow]not publishing the run for monitors[/yellow]: {exc}")
                 stream = NoStream()
             sinks.append(stream.event)
+            if out_dir is not None and record:
+                recorder = _open_recorder(
+                    Path(out_dir), printer, t0, run_id=getattr(stream, "run_id", None) or uuid.uuid4().hex[:12],
+                    robot_id=cfg.robot_id, task=spec.task, task_file=task_path, bundle_dir=spec.bundle,
+                    arm_model=cfg.arm_model, T_tcp_camera=ctx.T_tcp_camera, kinematics=ctx.kinematics,
+                    registration_config=registration_config)
+            if recorder is not None:
+                sinks.append(recorder.event)
+                ctx.recorder = recorder
+                recorder.watch(root)
             printer.beta = _ipe_beta(spec)
             if any(node.type == "ipe" for node in spec.nodes()):
                 t_prep = time.monotonic()
@@ -374,8 +429,9 @@ def run_task(task_path: Path, cfg, *, out_dir: Path | None, sim_options=None,
                     printer.line(f"[red]could not stop the arm[/red]: {exc}")
                     return str(exc)
 
-            status, reason, message = tick_until_done(root, printer=printer, stop_arm=stop_arm,
-                                                      options=options, post_tick=(stream.post_tick,))
+            status, reason, message = tick_until_done(
+                root, printer=printer, stop_arm=stop_arm, options=options,
+                post_tick=(stream.post_tick, *((recorder.post_tick,) if recorder is not None else ())))
             with signals_deferred(printer):
                 truth: dict[str, Any] | None = None
                 if conn.is_sim:
@@ -384,10 +440,12 @@ def run_task(task_path: Path, cfg, *, out_dir: Path | None, sim_options=None,
                     except Exception as exc:
                         truth = {"error": f"ground truth unavailable: {exc}"}
                 paths = (truth or {}).pop("_paths", None)
+                planned = _bb_get("adapted_path")
                 report = make_report(status, reason, message, motions=list(_bb_get("motions", []) or []),
                                      truth=truth)
                 if out_dir is not None:
                     write_json_atomic(Path(out_dir) / REPORT_NAME, report)
+                _finish_recorder(recorder, printer, status, reason, message, report["seconds"])
                 try:
                     stream.finish(status, reason, message, seconds=report["seconds"])
                 except Exception as exc:
@@ -403,8 +461,15 @@ def run_task(task_path: Path, cfg, *, out_dir: Path | None, sim_options=None,
             report = make_report("failure", reason, message)
             if out_dir is not None:
                 write_json_atomic(Path(out_dir) / REPORT_NAME, report)
+            _finish_recorder(recorder, printer, "failure", reason, message, report["seconds"])
+            if out_dir is not None:
+                from mmpa_bt.app.report_html import write_report_html_or_warn
+
+                write_report_html_or_warn(Path(out_dir), printer.line)
             return RunOutcome(status="failure", reason=reason, report=report)
     assert report is not None
+    if recorder is not None and recorder.manifest.get("files") is not None:
+        _write_rrd(Path(out_dir), printer, bundle, report, paths, planned)
     if out_dir is not None:
         from mmpa_bt.app.plots import plot_run
 
@@ -412,6 +477,10 @@ def run_task(task_path: Path, cfg, *, out_dir: Path | None, sim_options=None,
             plot_run(report, *(paths or (None, None)), path=Path(out_dir) / "run.png")
         except Exception as exc:  # a picture must never cost the report
             printer.line(f"[yellow]could not draw run.png[/yellow]: {exc}")
+        from mmpa_bt.app.report_html import write_report_html_or_warn  # report.html: a failure only warns
+
+        write_report_html_or_warn(Path(out_dir), printer.line, tool_paths=paths,
+                                  node_statuses={_node_path(n): n.status.name for n in root.iterate()})
     return RunOutcome(status=report["status"], reason=report["reason"], report=report)
 
 

@@ -7,6 +7,7 @@ moves along it over the bus while the path is recorded at a fixed rate. The bund
 a task file are written atomically at the end; an error or Ctrl-C before then leaves no
 partial bundle. An existing task file is never overwritten (it may hold an operator's
 edited tree): the fresh tree goes to ``NAME.new.yaml`` (then ``NAME.new-2.yaml``, ...).
+The task file's first line points editors at the task schema (``mmpa_bt.app.task_schema.schema_modeline``).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import numpy as np
 
 from mmpa_bt.app.connection import RobotConnection
 from mmpa_bt.app.progress import ProgressPrinter
+from mmpa_bt.app.task_schema import schema_modeline
 from mmpa_bt.errors import MmpaError
 from mmpa_bt.geometry import inv_T
 from mmpa_bt.path import TaughtPath
@@ -222,7 +224,8 @@ def _write_task(task: str, out_dir: Path, cfg: RobotConfig, T_map_mobile: np.nda
                     T_tcp_camera=cfg.T_tcp_camera, intrinsics=frame.intrinsics, reference=reference, path=path,
                     reference_frame=frame)
     bundle_dir = save_bundle(bundle, out_dir / f"{task}.bundle")
-    task_file, kept = write_task_file(out_dir, task, lambda name: TASK_TEMPLATE.format(
+    modeline = schema_modeline(out_dir)      # editors: completion and errors from the task schema
+    task_file, kept = write_task_file(out_dir, task, lambda name: (f"{modeline}\n" if modeline else "") + TASK_TEMPLATE.format(
         task=task, created=bundle.created, demo=demo, file=name, bundle=bundle_dir.name))
     if kept is None:
         printer.line(f"wrote {task_file} and {bundle_dir}")

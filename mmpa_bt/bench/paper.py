@@ -252,8 +252,12 @@ def _site_block(bench: SiteBench, world: WorldChoice, variant: IPEVariant, recs:
 def run_paper(sites: list[str], trials: int | None, seed: int, ablation: str | None, out: Path, *,
               advance: Advance | None = None, set_total: Callable[[int], None] | None = None,
               speedup: float = BENCH_SPEEDUP, paper: dict[str, Any] | None = None,
-              registration: str = "ours", world_profile: str = "calibrated") -> dict[str, Any]:
+              registration: str = "ours", world_profile: str = "calibrated",
+              robot_config: Any = None) -> dict[str, Any]:
     """Run the experiment (or one ablation) and write results.json, tables.md and the plots to ``out``.
+
+    ``robot_config``: the simulated robot's config (mmpa_bt.robot_config.RobotConfig; default
+    configs/robots/sim.yaml), e.g. one with a hand-eye from ``mmpa calibrate hand-eye``.
 
     ``registration``: ``ours`` or ``reference`` (REGISTRATIONS); ``world_profile``: ``calibrated``
     or ``ideal`` (WORLDS; the error-sources ablation sets the error sources itself and takes
@@ -280,6 +284,9 @@ def run_paper(sites: list[str], trials: int | None, seed: int, ablation: str | N
                                             "single_shot_alpha": SINGLE_SHOT_ALPHA,
                                             "needle_tip_in_flange_m": list(NEEDLE_TIP_IN_FLANGE_M)},
                                "notes": [], "noise_model": {}}
+    if robot_config is not None:
+        results["settings"]["robot_config"] = str(robot_config.source)
+        results["settings"]["T_tcp_camera"] = robot_config.T_tcp_camera.tolist()
     if registration == "reference":
         results["notes"].append("registration: the paper's pipeline (FPFH + FGR + 3-scale coloured ICP) at every IPE "
                                 "iteration; converged whenever it returns a transform (it has no other gate); target "
@@ -288,7 +295,7 @@ def run_paper(sites: list[str], trials: int | None, seed: int, ablation: str | N
 
     def bench_for(label: str, world: WorldChoice) -> SiteBench:
         return SiteBench(label, world.path, world.overrides, seed=seed, registration=registration,
-                         registration_config=registration_config_for(world.use_color, seed))
+                         registration_config=registration_config_for(world.use_color, seed), robot_config=robot_config)
 
     if ablation is None:
         n = trials or DEFAULT_TRIALS
@@ -533,8 +540,24 @@ def summary_table(results: dict[str, Any], paper: dict[str, Any]):
     return t
 
 
+def _sim_robot_config(path: Path | None) -> Any:
+    """The robot config of ``--robot`` (None: the default sim robot); BenchArgumentError when it
+    cannot be read or is not a simulated robot."""
+    if path is None:
+        return None
+    from mmpa_bt.robot_config import RobotConfigError, load_robot_config
+
+    try:
+        cfg = load_robot_config(path)
+    except (RobotConfigError, OSError) as exc:
+        raise BenchArgumentError(f"--robot: {exc}") from None
+    if cfg.kind != "sim":
+        raise BenchArgumentError(f"--robot {path}: kind {cfg.kind!r}; the bench runs on the simulated robot (kind: sim)")
+    return cfg
+
+
 def run_cli(site: str, trials: int | None, seed: int, ablation: str | None, out: Path, *,
-            registration: str = "ours", world: str = "calibrated") -> int:
+            registration: str = "ours", world: str = "calibrated", robot: Path | None = None) -> int:
     """``mmpa bench paper``: 0 done, 1 something requested could not run (e.g. a missing scene), 2 bad arguments."""
     from rich.console import Console
     from rich.progress import (
@@ -557,6 +580,7 @@ def run_cli(site: str, trials: int | None, seed: int, ablation: str | None, out:
         _check_choices(ablation, registration, world)
         if trials is not None and trials < 1:
             raise BenchArgumentError("--trials: must be at least 1")
+        robot_config = _sim_robot_config(robot)
     except BenchArgumentError as exc:
         console.print(f"[red]error[/red]: {exc}")
         return 2
@@ -583,7 +607,7 @@ def run_cli(site: str, trials: int | None, seed: int, ablation: str | None, out:
 
         try:
             results = run_paper(sites, trials, seed, ablation, out, advance=advance, set_total=set_total, paper=paper,
-                                registration=registration, world_profile=world)
+                                registration=registration, world_profile=world, robot_config=robot_config)
         except KeyboardInterrupt:
             console.print("[red]interrupted[/red]: no results written")
             return 130

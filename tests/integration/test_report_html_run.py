@@ -1,0 +1,105 @@
+"""report.html of real simulated runs: `mmpa demo --out D` writes D/report.html beside report.json; in it the
+overlays show the registration at work; a search view, a failure and a run without a record get their pages."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mmpa_bt.app import report_figures as fig
+from mmpa_bt.app.connection import SimOptions
+from mmpa_bt.app.progress import ProgressPrinter
+from mmpa_bt.app.runner import run_task
+from mmpa_bt.robot_config import load_robot_config
+from tests.fakes.report_page import ReportPage
+from tests.paths import REPO
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def demo_dir(tmp_path_factory) -> Path:
+    """One `mmpa demo --out D` (teach + run in simulation, with its record)."""
+    out = tmp_path_factory.mktemp("demo")
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    done = subprocess.run([sys.executable, "-m", "mmpa_bt.app.cli", "demo", "--out", str(out), "--quiet"], cwd=REPO,
+                          env=env, capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stdout + done.stderr
+    return out
+
+
+def test_the_demo_writes_a_self_contained_report_html(demo_dir: Path) -> None:
+    report = json.loads((demo_dir / "report.json").read_text())
+    text = (demo_dir / "report.html").read_text()
+    page = ReportPage(text)
+    assert not re.search(r"https?://|<script|<link|@import|url\(", text, re.IGNORECASE)
+    assert report["status"] == "success" and ">success</span></h1>" in text
+    assert {i["data-kind"] for i in page.images if "data-k" not in i} == {"convergence", "taught", "tool-paths"}
+    ran = {p: s for p, s in page.tree.items() if not p.startswith("do_or_recover/recover")}
+    assert ran and set(ran.values()) == {"SUCCESS"}, page.tree
+    assert {s for p, s in page.tree.items() if p.startswith("do_or_recover/recover")} == {"INVALID"}   # never ran
+    assert len((demo_dir / "report.html").read_bytes()) < 5 * 10**6      # measured 1.5 MB with 3 iterations
+
+
+def test_in_the_demo_registration_lowers_the_colour_difference_in_the_overlap(demo_dir: Path) -> None:
+    """Measured on the page's images; the first iteration starts from the parking error (cm), later ones from
+    the corrected pose (mm): there the camera is already where it should be and before ~ after."""
+    report = json.loads((demo_dir / "report.json").read_text())
+    page = ReportPage((demo_dir / "report.html").read_text())
+    taught = page.image("taught")
+    seen = {}
+    for it in report["ipe"]["iterations"]:
+        before, _ = fig.overlap_colour_difference(page.image("overlay-before", it["k"]), taught)
+        after, _ = fig.overlap_colour_difference(page.image("overlay-after", it["k"]), taught)
+        seen[it["k"]] = (round(before, 1), round(after, 1), round(it["translation_m"] * 1000, 1))
+        if it["translation_m"] > 0.01:
+            assert after < 0.5 * before, seen              # measured: 27.7 -> 3.0 at k = 1 (114 mm off)
+        else:
+            assert after <= before + 1.0, seen            # measured: 5.3 -> 4.7, 2.7 -> 2.7
+    assert report["ipe"]["iterations"][0]["translation_m"] > 0.01, seen
+
+
+@pytest.fixture(scope="module")
+def taught_here(tmp_path_factory) -> Path:
+    from mmpa_bt.app.connection import connect_robot
+    from mmpa_bt.app.teach import teach_scripted
+
+    out = tmp_path_factory.mktemp("taught")
+    cfg = load_robot_config()
+    with connect_robot(cfg, SimOptions(seed=0)) as conn:
+        return teach_scripted("valve_html", out, cfg, conn, printer=ProgressPrinter(quiet=True)).task_file
+
+
+def test_a_search_view_has_no_registered_overlay(taught_here: Path, tmp_path: Path) -> None:
+    run_task(taught_here, load_robot_config(), out_dir=tmp_path, printer=ProgressPrinter(quiet=True),
+             sim_options=SimOptions(seed=0, parking_error_xy_yaw=(0.05, 0.0, -40.0)))
+    report = json.loads((tmp_path / "report.json").read_text())
+    text = (tmp_path / "report.html").read_text()
+    page = ReportPage(text)
+    (first, *_) = report["ipe"]["search"]
+    # measured: registration returned its best guess (overlap 0.14) and IPE refused it: drawn, and said so
+    after = [i for i in page.images if i.get("data-k") == str(first["k"]) and i["data-kind"] == "overlay-after"]
+    if after:
+        assert after[0]["alt"].startswith("registration's best guess, refused (search)")
+    else:
+        assert re.search(rf'data-kind="overlay-after" data-k="{first["k"]}">no estimate', text)
+    assert {"capture", "overlay-before"} <= page.kinds(first["k"])
+    for it in report["ipe"]["iterations"]:
+        assert page.kinds(it["k"]) == {"capture", "overlay-before", "overlay-after"}
+
+
+def test_a_failed_run_without_a_record_still_gets_its_page(taught_here: Path, tmp_path: Path) -> None:
+    outcome = run_task(taught_here, load_robot_config(), out_dir=tmp_path, printer=ProgressPrinter(quiet=True),
+                       sim_options=SimOptions(seed=0, parking_error_xy_yaw=(0.0, 2.0, 0.0)), record=False)
+    assert outcome.reason == "IPE_REGISTRATION_FAILED" and not (tmp_path / "record").exists()
+    text = (tmp_path / "report.html").read_text()
+    assert ">failure</span></h1>" in text and "<b>IPE_REGISTRATION_FAILED</b>" in text
+    assert "kept no flight record" in text and "IPE produced no estimate" in text
+    page = ReportPage(text)
+    assert page.tree["do_or_recover/recover/fail"] == "FAILURE"     # the recovery branch ran and failed the task
