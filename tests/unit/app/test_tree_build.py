@@ -217,8 +217,8 @@ def test_missing_builders_are_all_reported_before_building(spec: TaskSpec) -> No
         build_tree(spec, None, builders=table)
     assert built == []
     assert info.value.problems == [
-        f"{EXAMPLE}:15:19: no builder for node type 'ipe'",
-        f"{EXAMPLE}:23:15: no builder for node type 'fail'",
+        f"{EXAMPLE}:16:19: no builder for node type 'ipe'",
+        f"{EXAMPLE}:24:15: no builder for node type 'fail'",
     ]
 
 

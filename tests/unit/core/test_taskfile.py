@@ -77,7 +77,7 @@ def test_example_from_design_validates(tmp_path: Path) -> None:
         ("fail", "fail"),
     ]
     root = spec.tree
-    assert root.kind is NodeKind.COMPOSITE and (root.pos.line, root.pos.col) == (5, 3)
+    assert root.kind is NodeKind.COMPOSITE and (root.pos.line, root.pos.col) == (6, 3)   # line 1: the editor schema
     do_branch, recover = root.children
     navigate, retry, adapt, plan = do_branch.children
     assert isinstance(navigate.params, NavigateParams) and navigate.params.timeout_s == 120.0
@@ -86,7 +86,7 @@ def test_example_from_design_validates(tmp_path: Path) -> None:
     assert isinstance(ipe.params, IPEParams)
     assert ipe.params.alpha == Alpha(translation_m=0.002, rotation_deg=0.5)
     assert ipe.params.timeout_s == 60.0  # default
-    assert (ipe.pos.line, ipe.pos.col) == (15, 19)
+    assert (ipe.pos.line, ipe.pos.col) == (16, 19)
     assert plan.params.speed_scale == 0.5 and plan.params.timeout_s == 300.0
     move = recover.children[1]
     assert isinstance(move.params, MoveNamedParams) and move.params.pose == "stow"
