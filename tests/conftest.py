@@ -50,3 +50,20 @@ def taught_task(tmp_path_factory) -> Path:
     with connect_robot(cfg, SimOptions(seed=0)) as conn:
         result = teach_scripted("valve_e2e", out, cfg, conn, printer=ProgressPrinter(quiet=True))
     return result.task_file
+
+
+@pytest.fixture(scope="session")
+def demo_run_dir(tmp_path_factory) -> Path:
+    """One `mmpa demo --out D` (teach + run in simulation, with its record and report.html) for the
+    whole session; the tests that read it (flight record, replay, report.html) must not change it."""
+    import subprocess
+    import sys
+
+    from tests.paths import REPO
+
+    out = tmp_path_factory.mktemp("demo")
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    done = subprocess.run([sys.executable, "-m", "mmpa_bt.app.cli", "demo", "--out", str(out), "--quiet"], cwd=REPO,
+                          env=env, capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stdout + done.stderr
+    return out

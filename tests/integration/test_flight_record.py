@@ -5,10 +5,7 @@ and refuses a record or bundle that changed since the run; `--no-record` writes 
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import subprocess
-import sys
 import zipfile
 from pathlib import Path
 
@@ -22,7 +19,7 @@ from mmpa_bt.app.record_rrd import RRD_NAME
 from mmpa_bt.app.replay import EXACT, replay_run, verify_record
 from mmpa_bt.geometry import xyzrpy_from_T
 from mmpa_bt.task.npz_frame import parse_frame_npz
-from tests.paths import EXAMPLE_TASK, REPO
+from tests.paths import EXAMPLE_TASK
 
 pytestmark = pytest.mark.slow
 
@@ -32,14 +29,9 @@ MAX_RECORD_BYTES = 20 * 10**6
 
 
 @pytest.fixture(scope="module")
-def demo_dir(tmp_path_factory) -> Path:
-    """One `mmpa demo --out D` for the whole module (teach + run in simulation)."""
-    out = tmp_path_factory.mktemp("demo")
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    done = subprocess.run([sys.executable, "-m", "mmpa_bt.app.cli", "demo", "--out", str(out), "--quiet"], cwd=REPO,
-                          env=env, capture_output=True, text=True, timeout=240)
-    assert done.returncode == 0, done.stdout + done.stderr
-    return out
+def demo_dir(demo_run_dir: Path) -> Path:
+    """The session's one `mmpa demo --out D` (tests/conftest.py): read, never changed."""
+    return demo_run_dir
 
 
 @pytest.fixture(scope="module")

@@ -4,10 +4,7 @@ overlays show the registration at work; a search view, a failure and a run witho
 from __future__ import annotations
 
 import json
-import os
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -18,20 +15,14 @@ from mmpa_bt.app.progress import ProgressPrinter
 from mmpa_bt.app.runner import run_task
 from mmpa_bt.robot_config import load_robot_config
 from tests.fakes.report_page import ReportPage
-from tests.paths import REPO
 
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def demo_dir(tmp_path_factory) -> Path:
-    """One `mmpa demo --out D` (teach + run in simulation, with its record)."""
-    out = tmp_path_factory.mktemp("demo")
-    env = {**os.environ, "PYTHONPATH": str(REPO)}
-    done = subprocess.run([sys.executable, "-m", "mmpa_bt.app.cli", "demo", "--out", str(out), "--quiet"], cwd=REPO,
-                          env=env, capture_output=True, text=True, timeout=240)
-    assert done.returncode == 0, done.stdout + done.stderr
-    return out
+def demo_dir(demo_run_dir: Path) -> Path:
+    """The session's one `mmpa demo --out D` (tests/conftest.py): read, never changed."""
+    return demo_run_dir
 
 
 def test_the_demo_writes_a_self_contained_report_html(demo_dir: Path) -> None:
