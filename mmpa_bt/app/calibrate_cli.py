@@ -7,7 +7,6 @@ changes), 2 a bad option or configuration.
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import typer
@@ -39,6 +38,7 @@ def hand_eye(robot: Path | None = typer.Option(None, "--robot", help="robot conf
     """Calibrate the wrist camera's hand-eye (T_tcp_camera) against a ChArUco board: the arm visits
     views around it, OpenCV's methods are compared, a joint refinement gives the value and its
     uncertainty; writes OUT/hand_eye.json."""
+    from mmpa_bt.app.cli_common import _err, _robot
     from mmpa_bt.app.runner import handle_signals
 
     cfg = _robot(robot)
@@ -59,22 +59,6 @@ def _console():
     from rich.console import Console
 
     return Console(highlight=False, soft_wrap=True)
-
-
-def _err(msg: str) -> None:
-    print(msg, file=sys.stderr)
-
-
-def _robot(robot: Path | None):
-    """The robot config; exit 2 naming the file and field when it is bad."""
-    from mmpa_bt.errors import ConfigurationError
-    from mmpa_bt.robot_config import load_robot_config
-
-    try:
-        return load_robot_config(robot)
-    except ConfigurationError as exc:
-        _err(str(exc))
-        raise typer.Exit(2) from None
 
 
 def _parse_board(text: str):

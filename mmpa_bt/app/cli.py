@@ -17,6 +17,7 @@ from pathlib import Path
 
 import typer
 
+from mmpa_bt.app.cli_common import _err, _robot
 from mmpa_bt.app.monitor import MONITOR_ENDPOINT
 from mmpa_bt.errors import ConfigurationError, DriverFault, TaskDefinitionError, TaughtDataError
 
@@ -48,10 +49,6 @@ def _console(stderr: bool = False):
     return Console(stderr=stderr, highlight=False, soft_wrap=True)
 
 
-def _err(msg: str) -> None:
-    print(msg, file=sys.stderr)
-
-
 def _parse_parking_error(text: str | None) -> tuple[float, float, float] | None:
     if text is None:
         return None
@@ -63,16 +60,6 @@ def _parse_parking_error(text: str | None) -> tuple[float, float, float] | None:
     if len(values) != 3:
         raise typer.BadParameter(f"expected 3 numbers X,Y,YAW (metres, metres, degrees), got {len(values)}")
     return values  # type: ignore[return-value]
-
-
-def _robot(robot: Path | None):
-    from mmpa_bt.robot_config import load_robot_config
-
-    try:
-        return load_robot_config(robot)
-    except ConfigurationError as exc:
-        _err(str(exc))
-        raise typer.Exit(2) from None
 
 
 ROBOT_OPT = typer.Option(None, "--robot", help="robot config YAML (default: the embedded simulated robot)")
