@@ -62,7 +62,7 @@ class Correspondences:
 
 def correspond(src_pts: np.ndarray, tgt: Level, T: np.ndarray, max_distance_m: float) -> Correspondences:
     P = src_pts @ T[:3, :3].T + T[:3, 3]
-    d, idx = tgt.tree.query(P, k=1, distance_upper_bound=max_distance_m, workers=-1)
+    d, idx = tgt.nearest(P, max_distance_m)
     m = np.isfinite(d)
     si = np.flatnonzero(m)
     return Correspondences(p=P[m], src_index=si, tgt_index=idx[m], distance=d[m], n_source=len(src_pts))

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -34,7 +35,7 @@ from mmpa_bt.registration.image import ImageFeatures, extract_image_features
 from mmpa_bt.registration.reprojection import ReprojectionView, view_of_frame
 from mmpa_bt.rgbd import RGBDFrame, frame_points
 
-__all__ = ["Level", "PreparedReference", "CleanCloud", "as_points", "clean_cloud", "derive_voxel_m",
+__all__ = ["Level", "NearestIndex", "PreparedReference", "CleanCloud", "as_points", "clean_cloud", "derive_voxel_m",
            "level_from_points", "fpfh_of", "geometric_planarity", "prepare_reference", "config_fingerprint",
            "PREPARE_VERSION"]
 
@@ -54,6 +55,56 @@ class CleanCloud:
         return len(self.points)
 
 
+class NearestIndex:
+    """Bounded nearest-neighbour queries on fixed points (m): Open3D's hash-grid search
+    (``open3d.core.nns``, one grid per search radius, built on first use or by :meth:`prepare`).
+
+    ICP asks one radius per level (its correspondence distance) thousands of times; on real
+    640x480 frames the grid answers it 2-3x faster than a KD-tree, with the same nearest points
+    (up to ties). A grid's cost grows with its radius over the point spacing, so queries at
+    larger, varying radii (the noise-aware overlap measures) stay with the KD-tree."""
+
+    def __init__(self, points: np.ndarray) -> None:
+        self.points = np.ascontiguousarray(points, dtype=np.float64)
+        self._grids: dict[float, Any] = {}
+        self._lock = threading.Lock()
+
+    def _grid(self, radius_m: float) -> Any:
+        with self._lock:
+            grid = self._grids.get(radius_m)
+            if grid is None:
+                import open3d as o3d
+
+                grid = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(self.points))
+                if not grid.hybrid_index(radius_m):
+                    raise RuntimeError(f"open3d could not index {len(self.points)} points at radius {radius_m} m")
+                self._grids[radius_m] = grid
+            return grid
+
+    def prepare(self, radius_m: float) -> None:
+        """Build the grid for ``radius_m`` now (the reference's preparation, not the first query)."""
+        if len(self.points):
+            self._grid(float(radius_m))
+
+    def query(self, query: np.ndarray, max_distance_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """(distance m, index) of the nearest point within ``max_distance_m`` to each row of
+        ``query``; ``inf`` and ``len(points)`` where none is."""
+        import open3d as o3d
+
+        n = len(query)
+        dist = np.full(n, np.inf)
+        idx = np.full(n, len(self.points), dtype=np.int64)
+        if n == 0 or len(self.points) == 0 or not max_distance_m > 0:
+            return dist, idx
+        radius = float(max_distance_m)
+        found, d2, counts = self._grid(radius).hybrid_search(
+            o3d.core.Tensor(np.ascontiguousarray(query, dtype=np.float64)), radius, 1)
+        hit = counts.numpy() > 0
+        dist[hit] = np.sqrt(d2.numpy()[hit, 0])
+        idx[hit] = found.numpy()[hit, 0]
+        return dist, idx
+
+
 @dataclass
 class Level:
     """One voxel level of a cloud (camera frame, metres).
@@ -69,18 +120,31 @@ class Level:
     colors: np.ndarray | None = None
     gradient: np.ndarray | None = None
     _tree: Any = field(default=None, repr=False)
+    _near: NearestIndex | None = field(default=None, repr=False)
 
     def __len__(self) -> int:
         return len(self.points)
 
     @property
     def tree(self) -> Any:
-        """scipy ``cKDTree`` of ``points`` (built on first use)."""
+        """scipy ``cKDTree`` of ``points`` (built on first use; k-nearest queries of preparation)."""
         if self._tree is None:
             from scipy.spatial import cKDTree
 
             self._tree = cKDTree(self.points)
         return self._tree
+
+    def nearest(self, query: np.ndarray, max_distance_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """The nearest point of this level to each ``query`` point (same frame, m) within
+        ``max_distance_m``: (distance m, index), ``inf`` and ``len(self)`` where there is none,
+        as scipy's bounded ``cKDTree.query``. See :class:`NearestIndex`."""
+        return self.nearest_index().query(query, max_distance_m)
+
+    def nearest_index(self) -> NearestIndex:
+        """The :class:`NearestIndex` of ``points`` (made on first use)."""
+        if self._near is None:
+            self._near = NearestIndex(self.points)
+        return self._near
 
 
 @dataclass
@@ -382,6 +446,7 @@ def prepare_reference(reference: Any, config: RegistrationConfig | None = None,
     view = view_of_frame(seen, cfg.reprojection_view_width) if seen is not None else None
     for lv in levels:
         _ = lv.tree
+        lv.nearest_index().prepare(cfg.icp_distance(lv.voxel_m))
     return PreparedReference(voxel_m=voxel, median_depth_m=median_z, levels=levels, global_level=g, fpfh=fpfh,
                              image=image, colored=cloud.colors is not None, n_points=len(cloud),
                              fingerprint=config_fingerprint(cfg), planarity=geometric_planarity(levels[-1]),
