@@ -5,7 +5,7 @@ The public API: :func:`register` (one capture against a reference, see
 outcome :class:`RegistrationResult`, and the reference prepared once
 (:func:`prepare_reference`, :class:`PreparedReference`, identified by
 :func:`config_fingerprint`). Modules import downward only: ``config``, ``result`` and
-``candidate`` at the bottom; ``cloud_image``, ``image``, ``prepare``, ``icp``, ``source``,
+``candidate`` at the bottom; ``cloud_image``, ``color_alignment``, ``image``, ``prepare``, ``icp``, ``source``,
 ``measure``, ``refine``, ``uncertainty``, ``fgr``, ``global_stage``, ``corroborate``, ``verdict``;
 ``pipeline`` at the top.
 Importing the package loads numpy and pydantic only; Open3D, OpenCV and SciPy are imported

@@ -71,6 +71,18 @@ class RegistrationConfig(BaseModel):
                                                   "well conditioned (it is always used on flat targets)")
     image_features: bool = Field(True, description="use the colour images (ORB) when both sides have one (a "
                                                    "coloured cloud is rendered)")
+    # colour and depth of one capture: a camera that exposes them apart (Kinect v1: ~16 ms) or whose
+    # colour-to-depth extrinsic is off shifts colour against depth (mmpa_bt.registration.color_alignment)
+    align_color: bool = Field(True, description="measure the shift of each input's colour image against its depth "
+                                                "outlines and correct it before any colour cue is used")
+    color_alignment_max_px: int = Field(20, ge=1, le=64, description="largest shift searched (px): a camera "
+                                        "turning at 60 deg/s for 16 ms at fx 525")
+    color_alignment_min_correlation: float = Field(
+        0.1, ge=-1, le=1, description="the shift is measured (and applied) only when depth outlines and colour "
+                                      "edges correlate at least this much at its peak")
+    color_alignment_max_ambiguity: float = Field(
+        0.8, gt=0, le=1, description="... and when the next best shift's correlation above the median is at most "
+                                     "this fraction of the peak's (a ratio test, as orb_ratio for image matches)")
     orb_features: int = Field(1500, gt=0)
     orb_ratio: float = Field(0.8, gt=0, le=1)
     image_min_inliers: int = Field(12, ge=3)

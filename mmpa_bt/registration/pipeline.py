@@ -14,7 +14,8 @@ Pipeline (seconds per stage in ``RegistrationResult.stages``; the modules named 
    gradients, FPFH, KD-trees and image features (0 when a prepared reference is passed; its
    one-off cost is ``PreparedReference.seconds``). Voxel sizes follow the data: the finest is
    ``max(voxel_per_depth * median depth, min_spacing_factor * point spacing)``.
-2. ``preprocess`` (:mod:`.source`): the source, cheaply: a pixel stride from the voxel and the
+2. ``preprocess`` (:mod:`.color_alignment`, :mod:`.source`): the source's colour moved onto its
+   depth where a shift between them is measured (the reference's at preparation), then, cheaply: a pixel stride from the voxel and the
    depth, one voxel grid per level, seeded caps on the point count.
 3. ``init`` (:mod:`.global_stage`, :mod:`.refine`): the given ``init_T_target_source`` refined
    at the coarsest level; when it then explains the data (score >= ``init_accept_score``) the
@@ -54,6 +55,7 @@ from typing import Any
 import numpy as np
 
 from mmpa_bt.registration.candidate import INIT, Candidate, Method, Refined, Scored
+from mmpa_bt.registration.color_alignment import aligned_input
 from mmpa_bt.registration.config import RegistrationConfig, config_or_default
 from mmpa_bt.registration.corroborate import corroborate, cross_check, small_correction
 from mmpa_bt.registration.global_stage import (
@@ -140,6 +142,8 @@ def _register(run: _Run, source: Any, target: Any, T_init: np.ndarray | None,
         ref = target_reference(target, cfg)
     run.fields["voxel_m"] = ref.voxel_m
     with run.stage("preprocess"):
+        source, alignment = aligned_input(source, cfg)
+        run.fields["color_alignment"] = alignment.to_dict()
         src = preprocess_source(source, ref, cfg)
     run.fields["colored"] = src.colored
     check_enough_points(src, ref, cfg)

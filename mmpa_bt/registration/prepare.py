@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from mmpa_bt.registration.cloud_image import render_cloud
+from mmpa_bt.registration.color_alignment import align_frame, aligned_input
 from mmpa_bt.registration.config import RegistrationConfig
 from mmpa_bt.registration.image import ImageFeatures, extract_image_features
 from mmpa_bt.registration.reprojection import ReprojectionView, view_of_frame
@@ -40,8 +41,9 @@ __all__ = ["Level", "NearestIndex", "PreparedReference", "CleanCloud", "as_point
            "PREPARE_VERSION"]
 
 #: bump when the prepared content changes meaning (invalidates on-disk caches);
-#: 2: image features of a coloured cloud (rendered) and the intrinsics of the features' image
-PREPARE_VERSION = 3
+#: 2: image features of a coloured cloud (rendered) and the intrinsics of the features' image;
+#: 3: the reference's view for the reprojection check; 4: colour aligned to depth (color_alignment)
+PREPARE_VERSION = 4
 
 
 @dataclass
@@ -171,6 +173,7 @@ class PreparedReference:
     planarity: float = 0.0
     seconds: float = 0.0
     view: ReprojectionView | None = None
+    color_alignment: dict[str, Any] | None = None
     _o3d_global: Any = field(default=None, repr=False)
 
     @property
@@ -199,7 +202,7 @@ class PreparedReference:
                 "colored": self.colored, "n_points": self.n_points, "fingerprint": self.fingerprint,
                 "planarity": self.planarity,
                 "n_levels": len(self.levels), "has_image": self.image is not None,
-                "has_view": self.view is not None,
+                "has_view": self.view is not None, "color_alignment": self.color_alignment,
             }).encode(), dtype=np.uint8),
             "fpfh": self.fpfh.astype(np.float32),
         }
@@ -243,7 +246,8 @@ class PreparedReference:
             return cls(voxel_m=float(meta["voxel_m"]), median_depth_m=float(meta["median_depth_m"]), levels=levels,
                        global_level=level("global"), fpfh=np.asarray(arrays["fpfh"], dtype=np.float64), image=image,
                        colored=bool(meta["colored"]), n_points=int(meta["n_points"]),
-                       fingerprint=str(meta["fingerprint"]), planarity=float(meta["planarity"]), view=view)
+                       fingerprint=str(meta["fingerprint"]), planarity=float(meta["planarity"]), view=view,
+                       color_alignment=meta.get("color_alignment"))
         except (KeyError, TypeError, AttributeError, json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise ValueError(f"not a prepared reference: {exc!r}") from None
 
@@ -404,7 +408,8 @@ def config_fingerprint(cfg: RegistrationConfig) -> str:
     keys = ("max_depth_m", "min_points", "voxel_m", "voxel_per_depth", "min_spacing_factor", "level_factors",
             "global_voxel_factor",
             "normal_radius_factor", "normal_max_nn", "fpfh_radius_factor", "fpfh_max_nn", "colored",
-            "image_features", "orb_features", "seed", "reprojection_view_width")
+            "image_features", "orb_features", "seed", "reprojection_view_width", "align_color",
+            "color_alignment_max_px", "color_alignment_min_correlation", "color_alignment_max_ambiguity")
     blob = json.dumps({k: getattr(cfg, k) for k in keys} | {"version": PREPARE_VERSION}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -420,13 +425,19 @@ def prepare_reference(reference: Any, config: RegistrationConfig | None = None,
     frame. ``frame``: the reference RGB-D frame when ``reference`` is a cloud (its image gives
     the image features); without it a coloured cloud is rendered from its origin
     (:func:`~mmpa_bt.registration.cloud_image.render_cloud`) and the features are the render's;
-    a colourless one has none. Raises ``ValueError`` when the reference has too few
+    a colourless one has none. The colour of each is first moved onto its depth where a shift is
+    measured (:mod:`~mmpa_bt.registration.color_alignment`; ``color_alignment`` records the
+    reference's). Raises ``ValueError`` when the reference has too few
     usable points (a reference that cannot be registered against is a bad bundle).
     """
     cfg = config if config is not None else RegistrationConfig()
     t0 = time.perf_counter()
-    if isinstance(reference, RGBDFrame):
-        frame = reference if frame is None else frame
+    same = frame is None or frame is reference
+    reference, alignment = aligned_input(reference, cfg)
+    if isinstance(reference, RGBDFrame) and same:
+        frame = reference
+    elif frame is not None:
+        frame, _ = align_frame(frame, cfg)
     pts, cols = as_points(reference, "reference", cfg, stride=1)
     cloud = clean_cloud(pts, cols, cfg.max_depth_m)
     if len(cloud) < cfg.min_points:
@@ -450,4 +461,4 @@ def prepare_reference(reference: Any, config: RegistrationConfig | None = None,
     return PreparedReference(voxel_m=voxel, median_depth_m=median_z, levels=levels, global_level=g, fpfh=fpfh,
                              image=image, colored=cloud.colors is not None, n_points=len(cloud),
                              fingerprint=config_fingerprint(cfg), planarity=geometric_planarity(levels[-1]),
-                             seconds=time.perf_counter() - t0, view=view)
+                             seconds=time.perf_counter() - t0, view=view, color_alignment=alignment.to_dict())

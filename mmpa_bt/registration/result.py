@@ -67,7 +67,8 @@ class RegistrationResult:
     before the bound was computed); ``converged`` requires it within ``max_error_t_m`` and
     ``max_error_R``. ``arbitration``: when two methods' estimates disagreed beyond the bound and
     the target's image decided between them (:mod:`.reprojection`): the methods, their scores and
-    the ``winner``; None otherwise.
+    the ``winner``; None otherwise. ``color_alignment``: the source's colour-to-depth shift
+    (:class:`~mmpa_bt.registration.color_alignment.ColorAlignment` as a dict), None before it ran.
     """
 
     T_target_source: np.ndarray | None
@@ -94,6 +95,7 @@ class RegistrationResult:
     corroborated_by: list[str] = field(default_factory=list)
     uncertainty: PoseUncertainty | None = None
     arbitration: dict[str, Any] | None = None
+    color_alignment: dict[str, Any] | None = None
 
 
 class StageFailed(Exception):

@@ -185,11 +185,11 @@ def test_a_coloured_cloud_reference_gets_rendered_image_features(frame_ref):
 
 
 def test_prepared_references_of_an_older_version_are_refused(frame_ref):
-    assert PREPARE_VERSION == 3                  # 3: the reference keeps its view (registration.reprojection)
+    assert PREPARE_VERSION == 4                  # 4: colour aligned to depth (registration.color_alignment)
     arrays = frame_ref.to_arrays()
-    meta = bytes(arrays["meta"]).decode().replace('"version": 3', '"version": 2')
+    meta = bytes(arrays["meta"]).decode().replace('"version": 4', '"version": 3')
     arrays["meta"] = np.frombuffer(meta.encode(), dtype=np.uint8)
-    with pytest.raises(ValueError, match="version 2"):
+    with pytest.raises(ValueError, match="version 3"):
         PreparedReference.from_arrays(arrays)
 
 
