@@ -21,6 +21,12 @@ The flow (mmpa_bt.calibration for the math):
    at the end (and is stopped on an error or Ctrl-C); taught: freedrive is switched off.
 4. Diversity checks, OpenCV's methods compared, the joint refinement with its uncertainty;
    outlier poses are named and left out of a second refinement (mmpa_bt.calibration.checks).
+   Options: the lens (``refine_intrinsics``), the arm's gravity compliance and the base's sway
+   (``refine_arm_flex``) refined with it; before it, the colour image's misalignment against
+   depth measured at the board's edge and the corners moved into the depth image
+   (``align_depth``, mmpa_bt.calibration.colour_depth), so that the value is the depth camera's.
+   All three together remove the bias of the full simulated world (``mmpa bench hand-eye
+   --world announced-flex-depth``).
 5. ``out_dir/hand_eye.json`` (mmpa_bt.calibration.report); with ``update_config`` the robot
    config's ``T_tcp_camera_xyzrpy`` is replaced atomically and the old file kept beside it
    (mmpa_bt.calibration.files).
@@ -35,7 +41,7 @@ import contextlib
 import gc
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +49,7 @@ import numpy as np
 
 from mmpa_bt.app.connection import RobotConnection
 from mmpa_bt.app.progress import ProgressPrinter
+from mmpa_bt.calibration.arm_flex import ArmFlexModel
 from mmpa_bt.calibration.board import BoardSpec
 from mmpa_bt.calibration.checks import (
     MIN_POSES_RECOMMENDED,
@@ -50,6 +57,14 @@ from mmpa_bt.calibration.checks import (
     HandEyeCalibrationError,
     diversity_warnings,
     rotation_diversity,
+)
+from mmpa_bt.calibration.colour_depth import (
+    BoardOutline,
+    ColourDepthMisalignment,
+    EdgeSamples,
+    board_edge_samples,
+    fit_misalignment,
+    observation_in_depth,
 )
 from mmpa_bt.calibration.detect import detect_board
 from mmpa_bt.calibration.report import PoseRecord, hand_eye_report
@@ -124,9 +139,9 @@ def _truth_seen(conn: RobotConnection, T_base_tcp_reported: np.ndarray) -> tuple
 
 def _solve_with_outliers(poses: list[PoseRecord], T_tcp: list[np.ndarray], obs: list, used_idx: list[int], K,
                          methods, warnings: list[CalibrationWarning], printer: ProgressPrinter,
-                         refine_intrinsics: bool) -> HandEyeSolution:
+                         refine_intrinsics: bool, flex: ArmFlexModel | None = None) -> HandEyeSolution:
     """Solve; name outlier poses and solve again without them while at least 3 remain."""
-    sol = solve_hand_eye(T_tcp, obs, K, methods, refine_intrinsics=refine_intrinsics)
+    sol = solve_hand_eye(T_tcp, obs, K, methods, refine_intrinsics=refine_intrinsics, flex=flex)
     bad = outlier_poses(sol.pose_rms_px)
     for k in bad:
         p = poses[used_idx[k]]
@@ -138,7 +153,7 @@ def _solve_with_outliers(poses: list[PoseRecord], T_tcp: list[np.ndarray], obs: 
     if bad and len(keep) >= 3:
         printer.line(f"left out {len(bad)} outlier pose(s): {', '.join(str(poses[used_idx[k]].index) for k in bad)}")
         sol2 = solve_hand_eye([T_tcp[k] for k in keep], [obs[k] for k in keep], K, methods,
-                              refine_intrinsics=refine_intrinsics)
+                              refine_intrinsics=refine_intrinsics, flex=None if flex is None else flex.subset(keep))
         for k in bad:
             poses[used_idx[k]].used = False
         for j, k in enumerate(keep):
@@ -164,6 +179,8 @@ class _Views:
     warnings: list[CalibrationWarning]
     K: Any = None
     true_X: np.ndarray | None = None
+    outline: BoardOutline | None = None
+    edges: list[EdgeSamples] = field(default_factory=list)
 
     def capture(self, conn: RobotConnection, board: BoardSpec, index: int, label: str, printer: ProgressPrinter) -> bool:
         """At the arm's pose now: its reported joints and ``T_base_tcp``, one frame, the board in it
@@ -185,12 +202,39 @@ class _Views:
             printer.line(f"pose {label}: board not detected, skipped")
             return False
         rec.n_corners, rec.detect_rms_px, rec.used = o.n_corners, o.rms_px, True
+        if self.outline is not None:
+            self.edges.append(board_edge_samples(frame.depth, o, board, self.outline))
         self.obs.append(o)
         self.T_tcp.append(state.T_base_tcp)
         self.used_idx.append(len(self.poses) - 1)
         printer.line(f"pose {label}: {o.n_corners} corners, board at "
                      f"{np.linalg.norm(o.T_camera_board[:3, 3]) * 1000:.0f} mm, PnP RMS {o.rms_px:.2f} px")
         return True
+
+
+def _sim_board_outline(conn: RobotConnection) -> BoardOutline:
+    """The simulated world's board outline (margin, thickness); CalibrateError on a real robot."""
+    board_cfg = getattr(conn.world.config, "calibration_board", None) if conn.world is not None else None
+    if board_cfg is None:
+        raise CalibrateError("--align-depth: give the board's outline (its margin round the chessboard and its "
+                             "thickness, e.g. --board-outline 10,3 in mm)")
+    return BoardOutline(margin_m=float(board_cfg.margin_m), thickness_m=float(board_cfg.thickness_m))
+
+
+def _align_to_depth(views: _Views, K) -> ColourDepthMisalignment | None:
+    """Fit the colour-to-depth misalignment over every view's edge samples and move each
+    observation into the depth image (in place); None (and ``DEPTH_EDGES_UNUSABLE``) when the
+    edges do not determine it, the observations then stay in colour."""
+    samples = EdgeSamples.concat(views.edges)
+    mis = fit_misalignment(samples, K)
+    moved = None if mis is None else [observation_in_depth(o, mis, K) for o in views.obs]
+    if mis is None or moved is None or any(o is None for o in moved):
+        views.warnings.append(CalibrationWarning("DEPTH_EDGES_UNUSABLE", f"{len(samples.d)} samples of the board's "
+                                                 "outer edge in depth: too few to measure the colour image's "
+                                                 "misalignment against depth; the colour camera was calibrated"))
+        return None
+    views.obs[:] = moved
+    return mis
 
 
 #: answers at a taught pose's prompt that end the capture (Enter captures)
@@ -275,12 +319,21 @@ def calibrate_hand_eye(cfg: RobotConfig, conn: RobotConnection, out_dir: Path, *
                        min_poses: int = MIN_POSES_RECOMMENDED, printer: ProgressPrinter | None = None,
                        created: str | None = None, view_options: dict[str, float] | None = None,
                        refine_intrinsics: bool = False, taught: bool = False,
-                       ask: Callable[[str], str] = input) -> HandEyeRun:
+                       ask: Callable[[str], str] = input, refine_arm_flex: bool = False,
+                       payload_kg: float = 0.0, payload_com_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                       align_depth: bool = False, board_outline: BoardOutline | None = None) -> HandEyeRun:
     """Calibrate the hand-eye of the robot behind ``conn`` (module doc) and write
     ``out_dir/hand_eye.json``. ``board`` / ``T_base_board_guess`` default to the simulated world's
     (``sim_board_guess``); a real robot needs ``board``. ``view_options`` go to
     mmpa_bt.calibration.views.camera_views (distances, tilts, rolls, ``azimuth0_deg``);
-    ``refine_intrinsics`` refines the lens with the hand-eye (mmpa_bt.calibration.solve).
+    ``refine_intrinsics`` refines the lens with the hand-eye (mmpa_bt.calibration.solve);
+    ``refine_arm_flex`` also the arm's gravity compliance and the base's sway
+    (mmpa_bt.calibration.arm_flex; a UR5e's masses, the tool's ``payload_kg`` at ``payload_com_m``
+    in the flange frame, the config's ``T_mobile_base``), with the arm's announced kinematics.
+    ``align_depth``: the colour image's misalignment against depth is measured at the board's
+    outer edge (``board_outline``; simulation: the world's board) and the corners are moved into
+    the depth image before solving, so that the hand-eye is that of the depth camera, the frame of
+    the point clouds (mmpa_bt.calibration.colour_depth; ``DEPTH_EDGES_UNUSABLE`` when it cannot).
     ``taught``: no views are planned and the arm is not moved: in freedrive the operator places
     the camera by hand and answers ``ask`` (Enter: capture here; ``done``: end) at each of up to
     ``n_poses`` views; the same checks follow. Raises CalibrateError (cannot run, a motion failed,
@@ -302,7 +355,9 @@ def calibrate_hand_eye(cfg: RobotConfig, conn: RobotConnection, out_dir: Path, *
     if board is None:
         board, guess = sim_board_guess(conn, cfg)
         T_base_board_guess = guess if T_base_board_guess is None else T_base_board_guess
-    views = _Views(poses=[], obs=[], T_tcp=[], used_idx=[], warnings=[])
+    if align_depth and board_outline is None:
+        board_outline = _sim_board_outline(conn)
+    views = _Views(poses=[], obs=[], T_tcp=[], used_idx=[], warnings=[], outline=board_outline if align_depth else None)
     if taught:
         _collect_taught(conn, board, n_poses, views, printer, ask)
     else:
@@ -313,7 +368,16 @@ def calibrate_hand_eye(cfg: RobotConfig, conn: RobotConnection, out_dir: Path, *
         raise HandEyeCalibrationError("NOT_ENOUGH_POSES", f"the board was detected in {len(T_tcp)} of {len(poses)} poses")
     warnings.extend(diversity_warnings(len(T_tcp), div, min_poses=min_poses))
     K = views.K
-    sol = _solve_with_outliers(poses, T_tcp, views.obs, views.used_idx, K, methods, warnings, printer, refine_intrinsics)
+    misalignment = _align_to_depth(views, K) if align_depth else None
+    flex = None
+    if refine_arm_flex:
+        from mmpa_bt.app.arm_kinematics import robot_kinematics
+
+        kin = robot_kinematics(conn.clients.arm, cfg.arm_model)
+        flex = ArmFlexModel(kin, np.stack([poses[i].q for i in views.used_idx]), cfg.T_mobile_base, payload_kg,
+                            payload_com_m)
+    sol = _solve_with_outliers(poses, T_tcp, views.obs, views.used_idx, K, methods, warnings, printer, refine_intrinsics,
+                               flex)
     warnings.extend(sol.warnings)
     report = hand_eye_report(sol, poses, robot_id=cfg.robot_id, board=board.to_dict(), intrinsics=K.to_dict(),
                              believed_T_tcp_camera=cfg.T_tcp_camera, created=created, warnings=warnings,
@@ -323,5 +387,10 @@ def calibrate_hand_eye(cfg: RobotConfig, conn: RobotConnection, out_dir: Path, *
     report["views"] = "taught" if taught else "planned"
     if sol.lens is not None:
         report["refined_intrinsics"] = dict(zip(("fx", "fy", "cx", "cy", "k1", "k2"), sol.lens))
+    if align_depth:
+        report["colour_to_depth"] = None if misalignment is None else misalignment.to_dict()
+    if sol.flex_gains is not None:
+        report["arm_flex"] = {"compliance_rad_per_nm": dict(zip(("shoulder", "elbow", "wrist1"), sol.flex_gains[:3])),
+                              "sway_rad_per_nm": dict(zip(("x", "y"), sol.flex_gains[3:])), "payload_kg": payload_kg}
     path = write_hand_eye_json(Path(out_dir), report)
     return HandEyeRun(report=report, path=path, solution=sol, poses=poses)

@@ -33,6 +33,18 @@ def hand_eye(robot: Path | None = typer.Option(None, "--robot", help="robot conf
              refine_intrinsics: bool = typer.Option(False, "--refine-intrinsics",
                                                     help="refine the camera's focal, principal point and radial "
                                                          "distortion with the hand-eye (reported, not applied)"),
+             refine_arm_flex: bool = typer.Option(False, "--refine-arm-flex",
+                                                  help="refine the arm's gravity compliance (shoulder, elbow, wrist 1) "
+                                                       "and the mobile base's sway with the hand-eye (UR5e masses)"),
+             payload_kg: float = typer.Option(0.0, "--payload-kg", min=0.0,
+                                              help="with --refine-arm-flex: the tool's mass (camera and bracket), kg"),
+             align_depth: bool = typer.Option(False, "--align-depth",
+                                              help="measure the colour image's misalignment against depth at the "
+                                                   "board's outer edge and calibrate the depth camera (the point "
+                                                   "clouds' frame)"),
+             board_outline: str | None = typer.Option(None, "--board-outline",
+                                                      help="with --align-depth on a real robot: the board's margin "
+                                                           "round the chessboard and its thickness, mm, e.g. 10,3"),
              taught: bool = typer.Option(False, "--taught", "--freedrive",
                                          help="teach the views by hand: the arm goes into freedrive, guide the camera "
                                               "to each view of the board and press Enter there ('done' ends); "
@@ -53,10 +65,12 @@ def hand_eye(robot: Path | None = typer.Option(None, "--robot", help="robot conf
     if update_config and cfg.source is None:
         _err("--update-config: the robot config has no file to update")
         raise typer.Exit(2)
+    outline = _parse_outline(board_outline) if board_outline is not None else None
     handle_signals()            # Ctrl-C and SIGTERM: the arm is stopped, nothing is written
     code = run_hand_eye(cfg, out, poses, tuple(m.upper() for m in methods) if methods else None, world, spec,
                         speed_scale, update_config, seed, quiet, _console(), _err, refine_intrinsics=refine_intrinsics,
-                        taught=taught)
+                        taught=taught, refine_arm_flex=refine_arm_flex, payload_kg=payload_kg, align_depth=align_depth,
+                        board_outline=outline)
     raise typer.Exit(code)
 
 
@@ -64,6 +78,19 @@ def _console():
     from rich.console import Console
 
     return Console(highlight=False, soft_wrap=True)
+
+
+def _parse_outline(text: str):
+    """``MARGIN_MM,THICKNESS_MM`` -> BoardOutline; exit 2 on a malformed value."""
+    from mmpa_bt.app.cli_common import _err
+    from mmpa_bt.calibration.colour_depth import BoardOutline
+
+    try:
+        margin_mm, thickness_mm = (float(v) for v in text.split(","))
+        return BoardOutline(margin_m=margin_mm / 1000.0, thickness_m=thickness_mm / 1000.0)
+    except ValueError as exc:
+        _err(f"--board-outline {text!r}: expected MARGIN_MM,THICKNESS_MM (e.g. 10,3): {exc}")
+        raise typer.Exit(2) from None
 
 
 def _parse_board(text: str):
@@ -80,7 +107,8 @@ def _parse_board(text: str):
 
 def run_hand_eye(cfg, out: Path, n_poses: int, methods, world: Path | None, board, speed_scale: float,
                  update_config: bool, seed: int | None, quiet: bool, console, err, refine_intrinsics: bool = False,
-                 taught: bool = False, ask=input) -> int:
+                 taught: bool = False, ask=input, refine_arm_flex: bool = False, payload_kg: float = 0.0,
+                 align_depth: bool = False, board_outline=None) -> int:
     """Connect, calibrate, print the outcome (and update the config); the exit status. ``taught``:
     the views are taught by hand in freedrive, answering ``ask`` at each."""
     from drivers.interfaces import DriverError
@@ -99,7 +127,8 @@ def run_hand_eye(cfg, out: Path, n_poses: int, methods, world: Path | None, boar
         with connect_robot(cfg, sim) as conn:
             run = calibrate_hand_eye(cfg, conn, out, n_poses=n_poses, methods=methods or METHODS, board=board,
                                      speed_scale=speed_scale, printer=printer, refine_intrinsics=refine_intrinsics,
-                                     taught=taught, ask=ask)
+                                     taught=taught, ask=ask, refine_arm_flex=refine_arm_flex, payload_kg=payload_kg,
+                                     align_depth=align_depth, board_outline=board_outline)
     except (CalibrateError, HandEyeCalibrationError, DriverError) as exc:
         err(f"hand-eye calibration failed (robot config unchanged): {exc}")
         return 1
@@ -145,6 +174,16 @@ def print_hand_eye(report: dict, console) -> None:
     lens = report.get("refined_intrinsics")
     if lens:
         console.print("refined intrinsics (not applied to the frames): " + ", ".join(f"{k} {v:.5g}" for k, v in lens.items()))
+    c2d = report.get("colour_to_depth")
+    if c2d:
+        console.print(f"colour image against depth: shift {c2d['du_px']:+.2f}, {c2d['dv_px']:+.2f} px, rotation "
+                      f"{c2d['rotation_deg']:+.3f} deg ({c2d['n_samples']} edge samples, RMS {c2d['rms_px']:.2f} px); "
+                      "the corners were moved into the depth image")
+    flex = report.get("arm_flex")
+    if flex:
+        c, sw = flex["compliance_rad_per_nm"], flex["sway_rad_per_nm"]
+        console.print("refined arm flex (rad per N m): compliance " + ", ".join(f"{k} {v:.3g}" for k, v in c.items())
+                      + "; base sway " + ", ".join(f"{k} {v:.3g}" for k, v in sw.items()))
     b = report["believed"]
     console.print(f"change from the robot config's value: {b['change_mm']:.3f} mm, {b['change_deg']:.4f} deg")
     for w in report["warnings"]:
@@ -164,7 +203,8 @@ def bench_hand_eye(out: Path = typer.Option(Path("out/bench-hand-eye"), "--out")
                    poses: list[int] | None = typer.Option(None, "--poses", help="pose counts (repeatable; default 5 10 15 25)"),
                    trials: int = typer.Option(5, "--trials", min=1, help="calibrations per pose count (seeds seed, seed+1, ...)"),
                    world: list[str] | None = typer.Option(None, "--world", help="sensor (default), calibrated, calibrated-lens, "
-                                                                          "announced, announced-rigid"),
+                                                                          "announced, announced-rigid, announced-lens, "
+                                                                          "announced-flex, announced-flex-depth"),
                    seed: int = typer.Option(0, "--seed")) -> None:
     """Hand-eye calibration in simulation: error against the true hand-eye for 5 / 10 / 15 / 25 poses."""
     from mmpa_bt.bench.hand_eye import run_cli

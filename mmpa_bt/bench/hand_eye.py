@@ -26,6 +26,11 @@ World variants:
   UR's controller reports its own): the reported TCP poses are the calibrated chain's, so what
   is left of the arm's error is the residual and the gravity deflection (``errors.compliance``).
 - ``announced-rigid``: ``announced`` with ``errors.compliance`` off (what the deflection costs).
+- ``announced-lens``: ``announced`` with the lens refined with the hand-eye.
+- ``announced-flex``: ``announced`` with the lens, the arm's gravity compliance and the base's
+  sway refined with the hand-eye (mmpa_bt.calibration.arm_flex; no tool payload assumed).
+- ``announced-flex-depth``: ``announced-flex`` with the corners moved into the depth image
+  (the colour image's misalignment measured at the board's edge: mmpa_bt.calibration.colour_depth).
 
 Writes ``OUT/results.json`` ({world: {N: {trials: [...], median/max figures}}}) and
 ``OUT/tables.md``; prints the table.
@@ -47,7 +52,8 @@ from mmpa_bt.robot_config import CONFIGS
 __all__ = ["HANDEYE_WORLD", "WORLD_VARIANTS", "run_bench", "run_cli", "world_overrides"]
 
 HANDEYE_WORLD: Path = CONFIGS / "sim" / "handeye.yaml"
-WORLD_VARIANTS: tuple[str, ...] = ("sensor", "calibrated", "calibrated-lens", "announced", "announced-rigid")
+WORLD_VARIANTS: tuple[str, ...] = ("sensor", "calibrated", "calibrated-lens", "announced", "announced-rigid",
+                                   "announced-lens", "announced-flex", "announced-flex-depth")
 #: each trial's views start at another azimuth (deg per seed): trials differ in views and in noise
 VIEW_AZIMUTH_STEP_DEG = 53.0
 _ZERO_DH = {"theta_deg": [0.0] * 6, "d_m": [0.0] * 6, "a_m": [0.0] * 6, "alpha_deg": [0.0] * 6}
@@ -57,7 +63,7 @@ def world_overrides(variant: str) -> dict[str, Any]:
     """Top-level world-config overrides of a variant (module doc)."""
     if variant in ("calibrated", "calibrated-lens"):
         return {}
-    if variant in ("announced", "announced-rigid"):
+    if variant in ("announced", "announced-rigid", "announced-lens", "announced-flex", "announced-flex-depth"):
         from drivers.sim.config import load_world_config
 
         base = load_world_config(HANDEYE_WORLD)
@@ -91,7 +97,8 @@ def calibrate_once(variant: str, n_poses: int, seed: int, out_dir: Path) -> dict
     with connect_robot(cfg, SimOptions(seed=seed, world=HANDEYE_WORLD, extra=world_overrides(variant))) as conn:
         run = calibrate_hand_eye(cfg, conn, out_dir, n_poses=n_poses, printer=ProgressPrinter(quiet=True),
                                  view_options={"azimuth0_deg": VIEW_AZIMUTH_STEP_DEG * seed},
-                                 refine_intrinsics=variant.endswith("-lens"))
+                                 refine_intrinsics=variant.endswith(("-lens", "-flex", "-depth")),
+                                 refine_arm_flex="-flex" in variant, align_depth=variant.endswith("-depth"))
     r = run.report
     eff = r["truth"].get("effective", {})
     return {"seed": seed, "n_poses": n_poses, "n_used": r["n_used"], "truth_error_mm": r["truth_error_mm"],

@@ -8,7 +8,9 @@ after the refinement is above ``outlier_factor`` x the median and above ``outlie
 ``BOARD_NOT_DETECTED`` (a pose was skipped), ``METHODS_DISAGREE`` (an OpenCV method differs
 from the refined value by more than 2 mm or 0.5 deg, or failed), ``HIGH_RESIDUAL`` (the RMS
 reprojection residual after the refinement is above 0.5 px: the model does not explain the
-data), ``VIEWS_UNREACHABLE`` (fewer views than asked for could be planned).
+data), ``VIEWS_UNREACHABLE`` (fewer views than asked for could be planned),
+``DEPTH_EDGES_UNUSABLE`` (the colour image's misalignment against depth was asked for, but the
+board's outer edge was not found often enough in depth: the colour frame is calibrated).
 
 Errors (``HandEyeCalibrationError.code``): ``NOT_ENOUGH_POSES`` (fewer than 3 usable poses),
 ``DEGENERATE_ROTATIONS`` (no two relative rotations with axes apart: the hand-eye is not

@@ -18,7 +18,7 @@ from mmpa_bt.calibration.board import BoardSpec, charuco_board
 from mmpa_bt.geometry import make_T
 from mmpa_bt.rgbd import Intrinsics
 
-__all__ = ["MIN_CORNERS", "BoardObservation", "camera_matrix", "detect_board", "project"]
+__all__ = ["MIN_CORNERS", "BoardObservation", "camera_matrix", "detect_board", "project", "solve_board_pose"]
 
 #: fewer ChArUco corners than this in a frame: the board counts as not detected
 MIN_CORNERS = 8
@@ -75,6 +75,22 @@ def detect_board(color_rgb: np.ndarray, K: Intrinsics, spec: BoardSpec,
     obj, imgp = board.matchImagePoints(corners, ids)
     obj = np.asarray(obj, dtype=np.float64).reshape(-1, 3)
     imgp = np.asarray(imgp, dtype=np.float64).reshape(-1, 2)
+    pose = solve_board_pose(obj, imgp, K)
+    if pose is None:
+        return None
+    T, rms = pose
+    return BoardObservation(ids=np.asarray(ids).reshape(-1).astype(int), image_points=imgp, object_points=obj,
+                            T_camera_board=T, rms_px=rms)
+
+
+def solve_board_pose(object_points: np.ndarray, image_points: np.ndarray, K: Intrinsics) -> tuple[np.ndarray, float] | None:
+    """``(T_camera_board, RMS px)`` of planar board points (N, 3) seen at pixels (N, 2): solvePnP
+    (IPPE, then Levenberg-Marquardt) with the pinhole ``K``; None when it fails or the board is
+    behind the camera."""
+    import cv2
+
+    obj = np.ascontiguousarray(object_points, dtype=np.float64).reshape(-1, 3)
+    imgp = np.ascontiguousarray(image_points, dtype=np.float64).reshape(-1, 2)
     Km = camera_matrix(K)
     dist = np.zeros(5)
     ok, rvec, tvec = cv2.solvePnP(obj, imgp, Km, dist, flags=cv2.SOLVEPNP_IPPE)
@@ -84,6 +100,4 @@ def detect_board(color_rgb: np.ndarray, K: Intrinsics, spec: BoardSpec,
     T = make_T(cv2.Rodrigues(rvec)[0], tvec.reshape(3))
     if T[2, 3] <= 0:
         return None
-    rms = float(np.sqrt(np.mean(np.sum((project(K, T, obj) - imgp) ** 2, axis=1))))
-    return BoardObservation(ids=np.asarray(ids).reshape(-1).astype(int), image_points=imgp, object_points=obj,
-                            T_camera_board=T, rms_px=rms)
+    return T, float(np.sqrt(np.mean(np.sum((project(K, T, obj) - imgp) ** 2, axis=1))))

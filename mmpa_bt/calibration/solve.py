@@ -15,7 +15,9 @@ For pose i with ``A_i = T_base_tcp`` (what the arm reports) and ``B_i = T_camera
    is given as translation (mm, tcp frame axes) and rotation (deg, about the camera axes).
    It assumes independent corner errors, so it is a lower bound when errors are correlated
    within a frame (lighting, a lens error). Optionally the camera's intrinsics and radial
-   distortion are refined with it (6 more parameters), for a lens the frames do not describe.
+   distortion are refined with it (6 more parameters), for a lens the frames do not describe,
+   and the arm's gravity compliance and the base's sway (5 more, mmpa_bt.calibration.arm_flex):
+   what makes the reported TCP poses differ from view to view from where the camera was.
 
 Units: metres, degrees in the reports, pixels for residuals.
 """
@@ -27,6 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from mmpa_bt.calibration.arm_flex import ArmFlexModel
 from mmpa_bt.calibration.checks import CalibrationWarning, HandEyeCalibrationError
 from mmpa_bt.calibration.detect import BoardObservation, project
 from mmpa_bt.geometry import inv_T, make_T, rotation_angle_deg, xyzrpy_from_T
@@ -64,7 +67,8 @@ class HandEyeSolution:
     ``sigma_translation_mm`` / ``sigma_rotation_deg``: (3,) 1-sigma of X's translation along the
     tcp axes and of its rotation about the camera axes; ``pose_rms_px`` (n,) the RMS residual of
     each pose, ``rms_px`` over all corners; ``lens`` the refined [fx, fy, cx, cy, k1, k2] when the
-    intrinsics were refined too."""
+    intrinsics were refined too; ``flex_gains`` the refined compliance and sway gains (rad / N m,
+    mmpa_bt.calibration.arm_flex) when they were."""
 
     T_tcp_camera: np.ndarray
     T_base_board: np.ndarray
@@ -76,6 +80,7 @@ class HandEyeSolution:
     start_method: str
     warnings: list[CalibrationWarning] = field(default_factory=list)
     lens: list[float] | None = None
+    flex_gains: list[float] | None = None
 
     @property
     def uncertainty_mm(self) -> float:
@@ -146,12 +151,15 @@ def _perturb(T: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 def solve_hand_eye(T_base_tcp: list[np.ndarray], observations: list[BoardObservation], K: Intrinsics,
-                   methods: tuple[str, ...] | list[str] = METHODS, refine_intrinsics: bool = False) -> HandEyeSolution:
+                   methods: tuple[str, ...] | list[str] = METHODS, refine_intrinsics: bool = False,
+                   flex: ArmFlexModel | None = None) -> HandEyeSolution:
     """Hand-eye of poses ``T_base_tcp`` (4x4 each, as the arm reports them) and their board
     observations (same order): OpenCV's ``methods`` compared, the best refined (module doc).
     ``refine_intrinsics`` also refines the camera's [fx, fy, cx, cy] and radial distortion k1, k2
     (starting from ``K`` and none) with the same residuals: for a lens the frames' intrinsics do
-    not describe (the board poses of the methods still use ``K``).
+    not describe (the board poses of the methods still use ``K``). ``flex`` (the same poses' joints)
+    also refines the arm's gravity compliance and the base's sway (mmpa_bt.calibration.arm_flex):
+    the poses are then ``flex.poses(gains)``, ``T_base_tcp`` only starts OpenCV's methods.
     Raises ``HandEyeCalibrationError`` (``NOT_ENOUGH_POSES`` below 3 poses, ``REFINEMENT_FAILED``
     when every method fails or the refinement is singular)."""
     from scipy.optimize import least_squares
@@ -163,6 +171,8 @@ def solve_hand_eye(T_base_tcp: list[np.ndarray], observations: list[BoardObserva
     unknown = [m for m in methods if m not in METHODS]
     if unknown or not methods:
         raise ValueError(f"hand-eye methods: unknown {', '.join(unknown) or '(none given)'}; known: {', '.join(METHODS)}")
+    if flex is not None and len(flex.q) != len(T_base_tcp):
+        raise ValueError(f"flex: {len(flex.q)} poses' joints for {len(T_base_tcp)} poses")
     A = [np.asarray(T, dtype=float) for T in T_base_tcp]
     B = [o.T_camera_board for o in observations]
     results: list[MethodResult] = []
@@ -182,28 +192,36 @@ def solve_hand_eye(T_base_tcp: list[np.ndarray], observations: list[BoardObserva
     Y0 = mean_T_base_board(A, B, X0)
 
     lens0 = np.array([K.fx, K.fy, K.cx, K.cy, 0.0, 0.0])
-    n_par = 18 if refine_intrinsics else 12
+    n_lens = 6 if refine_intrinsics else 0
+    n_flex = flex.n_params if flex is not None else 0
+    n_par = 12 + n_lens + n_flex
 
     def lens_of(p: np.ndarray) -> np.ndarray | None:
-        return lens0 + p[12:] if refine_intrinsics else None
+        return lens0 + p[12:12 + n_lens] if refine_intrinsics else None
+
+    def poses_of(p: np.ndarray) -> list[np.ndarray]:
+        return flex.poses(p[12 + n_lens:]) if flex is not None else A
 
     def fun(p: np.ndarray) -> np.ndarray:
-        return np.concatenate(_residuals(_perturb(X0, p[:6]), _perturb(Y0, p[6:12]), A, observations, K,
+        return np.concatenate(_residuals(_perturb(X0, p[:6]), _perturb(Y0, p[6:12]), poses_of(p), observations, K,
                                          lens_of(p))).ravel()
 
-    scale = np.array([1e-3] * 12 + [1.0, 1.0, 1.0, 1.0, 1e-3, 1e-3][: n_par - 12])
+    scale = np.concatenate([[1e-3] * 12, [1.0, 1.0, 1.0, 1.0, 1e-3, 1e-3][:n_lens],
+                            flex.scale if flex is not None else []])
     sol = least_squares(fun, np.zeros(n_par), method="lm", x_scale=scale)
     if not sol.success and sol.status <= 0:
         raise HandEyeCalibrationError("REFINEMENT_FAILED", f"the joint refinement did not converge: {sol.message}")
     X = _perturb(X0, sol.x[:6])
     Y = _perturb(Y0, sol.x[6:12])
     lens = lens_of(sol.x)
+    A = poses_of(sol.x)
     J = sol.jac
     m_res, n_par = J.shape
     dof = max(m_res - n_par, 1)
     s2 = float(np.sum(sol.fun ** 2)) / dof
     JtJ = J.T @ J
-    if np.linalg.cond(JtJ) > 1e14:
+    Js = J * scale[None, :]          # the parameters in their own units (rad, m, px, rad / N m ...)
+    if np.linalg.cond(Js.T @ Js) > 1e14:
         raise HandEyeCalibrationError("DEGENERATE_ROTATIONS", "the refinement is singular: the poses do not determine "
                                                               "the hand-eye (vary the camera's orientation about two axes)")
     cov = s2 * np.linalg.inv(JtJ)
@@ -216,8 +234,10 @@ def solve_hand_eye(T_base_tcp: list[np.ndarray], observations: list[BoardObserva
     pose_rms = np.array([float(np.sqrt(np.mean(np.sum(r * r, axis=1)))) for r in res])
     sol_out = HandEyeSolution(T_tcp_camera=X, T_base_board=Y, sigma_translation_mm=sig_t_mm, sigma_rotation_deg=sig_r_deg,
                               rms_px=_rms(res), pose_rms_px=pose_rms, methods=results, start_method=start.name,
-                              lens=None if lens is None else lens.tolist())
-    sol_out.warnings.extend(_method_warnings(X, results))
+                              lens=None if lens is None else lens.tolist(),
+                              flex_gains=None if flex is None else sol.x[12 + n_lens:].tolist())
+    extra = [w for w, on in (("the refined lens", refine_intrinsics), ("the arm flex", flex is not None)) if on]
+    sol_out.warnings.extend(_method_warnings(X, results, " and ".join(extra)))
     if sol_out.rms_px > HIGH_RESIDUAL_PX:
         sol_out.warnings.append(CalibrationWarning(
             "HIGH_RESIDUAL", f"RMS reprojection residual {sol_out.rms_px:.2f} px (> {HIGH_RESIDUAL_PX:g} px): the arm's "
@@ -233,7 +253,8 @@ def outlier_poses(pose_rms_px: np.ndarray) -> list[int]:
     return [int(i) for i in np.flatnonzero(pose_rms_px > limit)]
 
 
-def _method_warnings(X: np.ndarray, results: list[MethodResult]) -> list[CalibrationWarning]:
+def _method_warnings(X: np.ndarray, results: list[MethodResult], refined_extra: str = "") -> list[CalibrationWarning]:
+    note = f"; the methods do not model {refined_extra}" if refined_extra else ""
     out = []
     for r in results:
         if r.T_tcp_camera is None:
@@ -243,5 +264,6 @@ def _method_warnings(X: np.ndarray, results: list[MethodResult]) -> list[Calibra
         mm, deg = float(np.linalg.norm(X[:3, 3] - r.T_tcp_camera[:3, 3]) * 1000), rotation_angle_deg(d)
         if mm > DISAGREE_MM or deg > DISAGREE_DEG:
             out.append(CalibrationWarning("METHODS_DISAGREE", f"{r.name} is {mm:.2f} mm / {deg:.2f} deg from the refined "
-                                                              f"value (xyzrpy {np.round(xyzrpy_from_T(r.T_tcp_camera), 4).tolist()})"))
+                                                              f"value (xyzrpy {np.round(xyzrpy_from_T(r.T_tcp_camera), 4).tolist()})"
+                                                              f"{note}"))
     return out

@@ -250,8 +250,8 @@ def test_fgr_stage_reports_too_few_points(pair):
 
 
 #: the package's modules, bottom first: each imports only modules before it
-LAYERS = ["config", "result", "candidate", "cloud_image", "color_alignment", "image", "reprojection", "prepare", "icp", "source", "measure", "refine",
-          "uncertainty", "fgr", "global_stage", "corroborate", "verdict", "pipeline"]
+LAYERS = ["config", "result", "candidate", "cloud_image", "color_alignment", "image", "reprojection", "prepare", "icp",
+          "source", "measure", "refine", "uncertainty", "fgr", "global_stage", "corroborate", "verdict", "pipeline"]
 
 
 def test_modules_import_downward_only_and_at_the_top():
