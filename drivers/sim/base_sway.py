@@ -21,12 +21,13 @@ import numpy as np
 
 from drivers.sim.arm_model import TrueArmKinematics
 from drivers.sim.error_budget import BaseMotionErrorConfig
+from mmpa_bt.arm_dynamics import UR5E_LINK_MASS_KG
 from mmpa_bt.geometry import T_from_xyzrpy
 
 __all__ = ["UR5E_LINK_MASSES_KG", "BaseSway", "gravity_moment_nm"]
 
 #: UR5e link masses (kg), links 1-6 (Universal Robots' published dynamics parameters).
-UR5E_LINK_MASSES_KG = (3.761, 8.058, 2.846, 1.37, 1.3, 0.365)
+UR5E_LINK_MASSES_KG = UR5E_LINK_MASS_KG
 _G = 9.81
 
 

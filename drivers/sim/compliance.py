@@ -23,6 +23,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from mmpa_bt.arm_dynamics import UR5E_LINK_COM_M, UR5E_LINK_MASS_KG
+
 __all__ = [
     "GRAVITY_M_S2",
     "UR5E_LINK_COM_M",
@@ -37,18 +39,6 @@ __all__ = [
 #: Standard gravity (m/s^2), along -z of the arm base frame.
 GRAVITY_M_S2 = 9.80665
 
-#: UR5e link masses (kg), links 1..6.
-UR5E_LINK_MASS_KG: tuple[float, ...] = (3.761, 8.058, 2.846, 1.37, 1.3, 0.365)
-
-#: UR5e centres of mass (m) of links 1..6, each in its own DH frame (1..6).
-UR5E_LINK_COM_M: tuple[tuple[float, float, float], ...] = (
-    (0.0, -0.02561, 0.00193),
-    (0.2125, 0.0, 0.11336),
-    (0.15, 0.0, 0.0265),
-    (0.0, -0.0018, 0.01634),
-    (0.0, 0.0018, 0.01634),
-    (0.0, 0.0, -0.001159),
-)
 
 
 def body_moments(payload_kg: float = 0.0, payload_com_m: Sequence[float] | np.ndarray = (0.0, 0.0, 0.0)) -> np.ndarray:

@@ -27,18 +27,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from mmpa_bt.arm_dynamics import UR5E_LINK_COM_M, UR5E_LINK_MASS_KG
 from mmpa_bt.geometry import inv_T, make_T
 from mmpa_bt.kinematics import URKinematics
 
 __all__ = ["FLEX_JOINTS", "UR5E_LINK_COM_M", "UR5E_LINK_MASS_KG", "ArmFlexModel", "gravity_loads"]
 
 GRAVITY_M_S2 = 9.80665
-#: UR5e link masses (kg), links 1..6 (Universal Robots' published dynamics parameters)
-UR5E_LINK_MASS_KG: tuple[float, ...] = (3.761, 8.058, 2.846, 1.37, 1.3, 0.365)
-#: UR5e centres of mass (m), link i in DH frame i
-UR5E_LINK_COM_M: tuple[tuple[float, float, float], ...] = (
-    (0.0, -0.02561, 0.00193), (0.2125, 0.0, 0.11336), (0.15, 0.0, 0.0265),
-    (0.0, -0.0018, 0.01634), (0.0, 0.0018, 0.01634), (0.0, 0.0, -0.001159))
 #: the joints (0-based) whose compliance is refined: shoulder, elbow, wrist 1
 FLEX_JOINTS: tuple[int, ...] = (1, 2, 3)
 #: parameter scales for the refinement: compliance ~1e-5 rad / N m, sway ~3e-5 rad / N m
