@@ -126,21 +126,16 @@ def test_unreadable_outlines_are_not_corrected():
     assert not alignment.applied and "do not correlate" in alignment.reason
 
 
-def test_the_registration_records_both_alignments(plant):
-    ref = prepare_reference(plant[6].frame, CFG)
-    assert ref.color_alignment is not None and ref.color_alignment["applied"]
-    again = PreparedReference.from_arrays(ref.to_arrays())
-    assert again.color_alignment == ref.color_alignment
-    result = register(plant[7].frame, ref, config=CFG)
-    assert result.color_alignment is not None and result.color_alignment["applied"]
-
-
 def test_a_fast_turning_pair_is_right_once_colour_sits_on_depth(plant):
     """fr1/plant 6 -> 7 (8.5 deg, 7 cm, IPE-like): colour 7 and 16 px off depth made geometry and colour
     disagree by 13 mm / 0.04 and the pose (27 mm off) was refused; aligned, it is accepted 19 mm off
     (the paper's pipeline: 35 mm), and without the alignment it is still refused."""
     T_gt = inv_T(plant[6].T_world_cam) @ plant[7].T_world_cam
-    result = register(plant[7].frame, prepare_reference(plant[6].frame, CFG), config=CFG)
+    ref = prepare_reference(plant[6].frame, CFG)
+    assert ref.color_alignment is not None and ref.color_alignment["applied"]          # both are recorded
+    assert PreparedReference.from_arrays(ref.to_arrays()).color_alignment == ref.color_alignment
+    result = register(plant[7].frame, ref, config=CFG)
+    assert result.color_alignment is not None and result.color_alignment["applied"]
     assert result.converged, result.failure
     assert E_t(T_gt, result.T_target_source) < 0.035 and E_R(T_gt, result.T_target_source) < 0.07
     assert E_t(T_gt, result.T_target_source) <= result.uncertainty.bound_t_m
