@@ -69,6 +69,9 @@ def _uncertainty(u: Any) -> dict[str, float | None]:
 def _ours_row(r: Any, T_gt: np.ndarray, seconds: float) -> tuple[dict[str, Any], np.ndarray | None]:
     row = {"seconds": float(seconds), "failure": r.failure, "global": r.global_method, "degenerate": bool(r.degenerate),
            "fitness": float(r.fitness), **_judge(r.T_target_source, T_gt, r.converged), **_uncertainty(r.uncertainty)}
+    shift = r.color_alignment or {}
+    # the source's colour-to-depth shift (px) when it was applied, else None (mmpa_bt.registration.color_alignment)
+    row["color_shift_px"] = shift.get("shift_px") if shift.get("applied") else None
     return row, r.T_target_source
 
 

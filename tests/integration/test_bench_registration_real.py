@@ -53,7 +53,10 @@ def test_quick_real_suite_on_one_sequence(tmp_path: Path) -> None:
     assert sp["prepare_s"] > 0 and sp["targets"] >= 1
     row = seq["rows"][0]
     assert set(row) >= {"pair", "bin", "angle_deg", "translation_m", "ours_vs_reference", *METHODS}
-    assert set(row["ours"]) >= {"E_t", "E_R", "converged", "failure", "seconds", "raw_t_m", "bound_t_m", "bound_R"}
+    assert set(row["ours"]) >= {"E_t", "E_R", "converged", "failure", "seconds", "raw_t_m", "bound_t_m", "bound_R",
+                                "color_shift_px"}
+    shifts = [r[m]["color_shift_px"] for r in seq["rows"] for m in ("ours", "ours_cloud", "ours_init")]
+    assert all(v is None or (len(v) == 2 and all(isinstance(x, float) for x in v)) for v in shifts)
     cal = real["calibration"]["by_sequence"][SEQUENCE]
     assert cal["k_t"] is None and cal["n_fit_t"] == 0       # leave-one-out: no other sequence to fit on
     assert cal["within_bound_t"] is None or _rate(cal["within_bound_t"])
