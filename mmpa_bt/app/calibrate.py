@@ -227,8 +227,8 @@ def _align_to_depth(views: _Views, K) -> ColourDepthMisalignment | None:
     edges do not determine it, the observations then stay in colour."""
     samples = EdgeSamples.concat(views.edges)
     mis = fit_misalignment(samples, K)
-    moved = None if mis is None else [observation_in_depth(o, mis, K) for o in views.obs]
-    if mis is None or moved is None or any(o is None for o in moved):
+    moved = [] if mis is None else [observation_in_depth(o, mis, K) for o in views.obs]
+    if mis is None or any(o is None for o in moved):
         views.warnings.append(CalibrationWarning("DEPTH_EDGES_UNUSABLE", f"{len(samples.d)} samples of the board's "
                                                  "outer edge in depth: too few to measure the colour image's "
                                                  "misalignment against depth; the colour camera was calibrated"))
