@@ -46,8 +46,8 @@ def source_fitness(src: Level, tgt: Level, T: np.ndarray, distance_m: float | np
     if len(src.points) == 0:
         return 0.0, 0.0
     P = src.points @ T[:3, :3].T + T[:3, 3]
-    dist, _ = tgt.tree.query(P, k=1, distance_upper_bound=float(np.max(distance_m)), workers=-1)
-    near = _within(dist, distance_m)
+    dist, _ = tgt.nearest(P, distance_m)
+    near = np.isfinite(dist)
     rmse = float(np.sqrt(np.mean(dist[near] ** 2))) if near.any() else 0.0
     return float(near.mean()), rmse
 

@@ -3,7 +3,7 @@
 A :class:`PreparedReference` is the taught cloud (target, camera 0 frame) prepared for
 :func:`~mmpa_bt.registration.pipeline.register`: one :class:`Level` per ICP voxel size (points,
 normals oriented toward the camera centre, grey intensity and its tangent-plane gradient
-(Park et al. 2017), a scipy ``cKDTree``), FPFH features at the global voxel, and the ORB
+(Park et al. 2017), a nearest-neighbour index), FPFH features at the global voxel, and the ORB
 keypoints lifted to 3D (:mod:`mmpa_bt.registration.image`) of the reference RGB-D frame, or,
 when only a coloured cloud is given, of its rendering from the cloud's origin
 (:mod:`mmpa_bt.registration.cloud_image`; the features keep the virtual intrinsics, so a source
@@ -58,51 +58,46 @@ class CleanCloud:
 
 
 class NearestIndex:
-    """Bounded nearest-neighbour queries on fixed points (m): Open3D's hash-grid search
-    (``open3d.core.nns``, one grid per search radius, built on first use or by :meth:`prepare`).
+    """Nearest-neighbour queries on fixed points (m), bounded by a distance: Open3D's KD-tree
+    (``open3d.core.nns`` k=1 search, nanoflann), built once, for every distance.
 
-    ICP asks one radius per level (its correspondence distance) thousands of times; on real
-    640x480 frames the grid answers it 2-3x faster than a KD-tree, with the same nearest points
-    (up to ties). A grid's cost grows with its radius over the point spacing, so queries at
-    larger, varying radii (the noise-aware overlap measures) stay with the KD-tree."""
+    ICP asks one bounded query per iteration, thousands per registration; on real 640x480
+    frames this index answers them 1.3-2x faster than a scipy ``cKDTree`` or Open3D's hash
+    grid (which needs one grid per radius), with the same nearest points: the nearest point
+    within a distance is the nearest point, kept when it lies within the distance."""
 
     def __init__(self, points: np.ndarray) -> None:
         self.points = np.ascontiguousarray(points, dtype=np.float64)
-        self._grids: dict[float, Any] = {}
+        self._index: Any = None
         self._lock = threading.Lock()
 
-    def _grid(self, radius_m: float) -> Any:
+    def prepare(self) -> None:
+        """Build the index now (the reference's preparation, not the first query)."""
         with self._lock:
-            grid = self._grids.get(radius_m)
-            if grid is None:
+            if self._index is None and len(self.points):
                 import open3d as o3d
 
-                grid = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(self.points))
-                if not grid.hybrid_index(radius_m):
-                    raise RuntimeError(f"open3d could not index {len(self.points)} points at radius {radius_m} m")
-                self._grids[radius_m] = grid
-            return grid
+                index = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(self.points))
+                if not index.knn_index():
+                    raise RuntimeError(f"open3d could not index {len(self.points)} points")
+                self._index = index
 
-    def prepare(self, radius_m: float) -> None:
-        """Build the grid for ``radius_m`` now (the reference's preparation, not the first query)."""
-        if len(self.points):
-            self._grid(float(radius_m))
-
-    def query(self, query: np.ndarray, max_distance_m: float) -> tuple[np.ndarray, np.ndarray]:
-        """(distance m, index) of the nearest point within ``max_distance_m`` to each row of
-        ``query``; ``inf`` and ``len(points)`` where none is."""
-        import open3d as o3d
-
+    def query(self, query: np.ndarray, max_distance_m: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(distance m, index) of the nearest point to each row of ``query`` when it lies within
+        ``max_distance_m`` (one for all, or one per query row); ``inf`` and ``len(points)`` where
+        none does, as scipy's bounded ``cKDTree.query``."""
         n = len(query)
         dist = np.full(n, np.inf)
         idx = np.full(n, len(self.points), dtype=np.int64)
-        if n == 0 or len(self.points) == 0 or not max_distance_m > 0:
+        if n == 0 or len(self.points) == 0:
             return dist, idx
-        radius = float(max_distance_m)
-        found, d2, counts = self._grid(radius).hybrid_search(
-            o3d.core.Tensor(np.ascontiguousarray(query, dtype=np.float64)), radius, 1)
-        hit = counts.numpy() > 0
-        dist[hit] = np.sqrt(d2.numpy()[hit, 0])
+        import open3d as o3d
+
+        self.prepare()
+        found, d2 = self._index.knn_search(o3d.core.Tensor(np.ascontiguousarray(query, dtype=np.float64)), 1)
+        d = np.sqrt(d2.numpy()[:, 0])
+        hit = d <= max_distance_m
+        dist[hit] = d[hit]
         idx[hit] = found.numpy()[hit, 0]
         return dist, idx
 
@@ -456,8 +451,7 @@ def prepare_reference(reference: Any, config: RegistrationConfig | None = None,
         image = extract_image_features(seen, cfg)
     view = view_of_frame(seen, cfg.reprojection_view_width) if seen is not None else None
     for lv in levels:
-        _ = lv.tree
-        lv.nearest_index().prepare(cfg.icp_distance(lv.voxel_m))
+        lv.nearest_index().prepare()
     return PreparedReference(voxel_m=voxel, median_depth_m=median_z, levels=levels, global_level=g, fpfh=fpfh,
                              image=image, colored=cloud.colors is not None, n_points=len(cloud),
                              fingerprint=config_fingerprint(cfg), planarity=geometric_planarity(levels[-1]),
