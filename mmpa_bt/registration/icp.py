@@ -24,7 +24,13 @@ import numpy as np
 
 from mmpa_bt.registration.prepare import Level
 
-__all__ = ["IcpOutcome", "Constraints", "icp", "evaluate", "analyse_constraints", "twist_to_T"]
+__all__ = ["IcpOutcome", "Constraints", "icp", "evaluate", "analyse_constraints", "twist_to_T", "CYCLE_COSINE",
+           "CYCLE_RATIO"]
+
+#: two successive updates form a cycle when they point opposite ways (cosine at most this) ...
+CYCLE_COSINE = -0.9
+#: ... with lengths within this factor of each other (an overshoot that converges shrinks faster)
+CYCLE_RATIO = 2.0
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -84,19 +90,38 @@ def evaluate(src: Level, tgt: Level, T: np.ndarray, max_distance_m: float, color
     return fitness, rmse, cfit
 
 
-def _jacobians(c: Correspondences, src: Level, tgt: Level, colored: bool
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
+def _weighted_system(c: Correspondences, src: Level, tgt: Level, colored: bool, wg: float, wc: float,
+                     depth_noise_per_m2: float) -> tuple[np.ndarray, np.ndarray]:
+    """The weighted Gauss-Newton rows ``J`` (geometric rows, then colour rows when ``colored``) and
+    residuals ``r`` of the pairs ``c``, written into one array each (no stacking copies).
+
+    Geometric row ``wg * s * [p x n, n]``, residual ``wg * s * n . (p - q)``; colour row
+    ``wc * s * [p x g, g]``, residual ``wc * s * (I_q + g . (p - q) - I_p)``; ``s`` the pair's
+    depth-noise weight (see :func:`icp`)."""
+    m = len(c.p)
+    J = np.empty((2 * m if colored else m, 6))
+    r = np.empty(len(J))
     q = tgt.points[c.tgt_index]
     n = tgt.normals[c.tgt_index]
     diff = c.p - q
-    rg = np.einsum("ij,ij->i", diff, n)
-    Jg = np.hstack([_cross(c.p, n), n])
-    if not colored:
-        return Jg, rg, None, None
-    g = tgt.gradient[c.tgt_index]
-    rc = tgt.intensity[c.tgt_index] + np.einsum("ij,ij->i", diff, g) - src.intensity[c.src_index]
-    Jc = np.hstack([_cross(c.p, g), g])
-    return Jg, rg, Jc, rc
+    # per-pair weight sqrt(v^2 / (v^2 + sigma(z)^2)); 1 everywhere when depth_noise_per_m2 is 0
+    sigma = depth_noise_per_m2 * np.square(q[:, 2])
+    sw = np.sqrt(tgt.voxel_m ** 2 / (tgt.voxel_m ** 2 + sigma * sigma))
+    w = wg * sw
+    Jg = J[:m]
+    Jg[:, :3] = _cross(c.p, n)
+    Jg[:, 3:] = n
+    Jg *= w[:, None]
+    r[:m] = w * np.einsum("ij,ij->i", diff, n)
+    if colored:
+        g = tgt.gradient[c.tgt_index]
+        w = wc * sw
+        Jc = J[m:]
+        Jc[:, :3] = _cross(c.p, g)
+        Jc[:, 3:] = g
+        Jc *= w[:, None]
+        r[m:] = w * (tgt.intensity[c.tgt_index] + np.einsum("ij,ij->i", diff, g) - src.intensity[c.src_index])
+    return J, r
 
 
 @dataclass
@@ -108,6 +133,7 @@ class IcpOutcome:
     converged_early: bool
     n_correspondences: int
     information: np.ndarray        # 6x6, lambda-weighted Gauss-Newton J^T J at the last iterate
+    cycled: bool = False           # stopped midway in a cycle (see :func:`icp`)
 
 
 def icp(src: Level, tgt: Level, T_init: np.ndarray, max_distance_m: float, max_iterations: int, colored: bool,
@@ -120,7 +146,11 @@ def icp(src: Level, tgt: Level, T_init: np.ndarray, max_distance_m: float, max_i
     along eigen-directions of the normalised per-pair information below it are dropped
     (degeneracy-aware ICP: a flat scene keeps its in-plane pose from the initial estimate).
     Stops when an update moves less than ``tolerance`` (rad and m) or after
-    ``max_iterations``. Raises ``RuntimeError`` when fewer than ``min_correspondences``
+    ``max_iterations``, or in a cycle: when an update undoes the previous one (opposite
+    directions, :data:`CYCLE_COSINE`, similar lengths, :data:`CYCLE_RATIO`), the correspondences
+    alternate between two sets whose solutions are each other's start, and further iterations
+    only swap the two poses (on real frames for up to all 30 iterations of a coarse level); it
+    then takes half the update, the pose midway, and stops. Raises ``RuntimeError`` when fewer than ``min_correspondences``
     pairs are found (the caller turns it into a status). ``depth_noise_per_m2``: each pair is
     weighted by ``v^2 / (v^2 + sigma(z)^2)``, ``v`` the target level's voxel and
     ``sigma(z) = depth_noise_per_m2 * z^2`` the depth noise at the target point's depth (m): far,
@@ -131,21 +161,14 @@ def icp(src: Level, tgt: Level, T_init: np.ndarray, max_distance_m: float, max_i
     A = np.zeros((6, 6))
     n_corr = 0
     it = 0
-    early = False
+    early = cycled = False
+    previous: np.ndarray | None = None
     for it in range(1, max_iterations + 1):  # noqa: B007  (`it` is reported after the loop)
         c = correspond(src.points, tgt, T, max_distance_m)
         n_corr = len(c.p)
         if n_corr < min_correspondences:
             raise RuntimeError(f"only {n_corr} correspondences within {max_distance_m * 1000:.1f} mm")
-        Jg, rg, Jc, rc = _jacobians(c, src, tgt, colored)
-        # per-pair weight sqrt(v^2 / (v^2 + sigma(z)^2)); 1 everywhere when depth_noise_per_m2 is 0
-        sigma = depth_noise_per_m2 * np.square(tgt.points[c.tgt_index, 2])
-        sw = np.sqrt(tgt.voxel_m ** 2 / (tgt.voxel_m ** 2 + sigma * sigma))
-        J = (wg * sw)[:, None] * Jg
-        r = wg * sw * rg
-        if Jc is not None:
-            J = np.vstack([J, (wc * sw)[:, None] * Jc])
-            r = np.concatenate([r, wc * sw * rc])
+        J, r = _weighted_system(c, src, tgt, colored, wg, wc, depth_noise_per_m2)
         A = J.T @ J
         b = J.T @ r
         # normalised twist (omega * L, t + omega x c): S maps it to the plain one
@@ -167,11 +190,25 @@ def icp(src: Level, tgt: Level, T_init: np.ndarray, max_distance_m: float, max_i
         xi = S @ xn
         if not np.all(np.isfinite(xi)):
             raise RuntimeError("ICP update is not finite")
+        if previous is not None and _undoes(xi, previous):
+            T = twist_to_T(0.5 * xi) @ T
+            early = cycled = True
+            break
         T = twist_to_T(xi) @ T
         if np.max(np.abs(xi)) < tolerance:
             early = True
             break
-    return IcpOutcome(T=T, iterations=it, converged_early=early, n_correspondences=n_corr, information=A)
+        previous = xi
+    return IcpOutcome(T=T, iterations=it, converged_early=early, n_correspondences=n_corr, information=A,
+                      cycled=cycled)
+
+
+def _undoes(xi: np.ndarray, previous: np.ndarray) -> bool:
+    """The update ``xi`` points back along ``previous`` with a similar length (see :func:`icp`)."""
+    a, b = float(np.linalg.norm(xi)), float(np.linalg.norm(previous))
+    if a == 0.0 or b == 0.0:
+        return False
+    return float(xi @ previous) <= CYCLE_COSINE * a * b and 1.0 / CYCLE_RATIO <= a / b <= CYCLE_RATIO
 
 
 @dataclass
