@@ -11,6 +11,12 @@ order:
   target prepared once from its cloud, no frame: no image-feature stage);
 - ``ours_init``: as ``ours`` with ``init_T_target_source = I`` (what IPE passes once the camera is
   sent back to the taught view);
+- ``ours_k2`` (row field, not a method: only where ``ours`` converged): IPE's second iteration.
+  There the camera has been moved by the first correction, so the capture is off the taught view
+  by the first estimate's error, and IPE passes I. A real pair cannot be recaptured; the same
+  registration problem is the source frame with ``init_T_target_source`` = ``ours``' estimate
+  (the guess is off the truth by that error). It shows the speed and the verdict IPE gets at
+  k >= 2;
 - ``reference``: :func:`~mmpa_bt.bench.reg_reference.register_reference`, the paper's pipeline,
   finest voxel = ours. It always claims its estimate (``converged`` = it has one).
 
@@ -120,6 +126,11 @@ def _sequence_rows(name: str, per_bin: int | None, seed: int, first: int,
                 row[method] = {"seconds": float(time.perf_counter() - t0), "failure": q.failure,
                                **_judge(q.T_target_source, T_gt, q.T_target_source is not None)}
                 estimates[method] = q.T_target_source
+        row["ours_k2"] = None
+        if row["ours"]["converged"]:
+            t0 = time.perf_counter()
+            r = register(source, prep, init_T_target_source=estimates["ours"], config=cfg)
+            row["ours_k2"], _ = _ours_row(r, T_gt, time.perf_counter() - t0)
         To, Tf = estimates["ours"], estimates["reference"]
         row["ours_vs_reference"] = (None if To is None or Tf is None
                                     else {"E_t": float(E_t(Tf, To)), "E_R": float(E_R(Tf, To))})
@@ -186,7 +197,13 @@ def _speed(rows: list[dict[str, Any]], prepare_s: dict[str, list[float]]) -> dic
     def med(method: str, bins: Sequence[str]) -> float | None:
         return _median([r[method]["seconds"] for r in rows if r["bin"] in bins])
 
+    k2 = [r["ours_k2"] for r in rows if r["ours_k2"] is not None and r["bin"] in IPE_BINS]
     return {m: {"0.5-2deg": med(m, ("0.5-2deg",)), "ipe_like": med(m, IPE_BINS)} for m in ("ours_init", "ours")} | {
+        "ours_k2": {"0.5-2deg": _median([r["ours_k2"]["seconds"] for r in rows
+                                         if r["ours_k2"] is not None and r["bin"] == "0.5-2deg"]),
+                    "ipe_like": _median([r["seconds"] for r in k2]), "ipe_like_pairs": len(k2),
+                    "ipe_like_converged": float(np.mean([r["converged"] for r in k2])) if k2 else None,
+                    "ipe_like_E_t_median": _median([r["E_t"] for r in k2 if r["E_t"] is not None])},
         "prepare_s": _median(prepare_s["frame"]), "prepare_cloud_s": _median(prepare_s["cloud"]),
         "targets": len(prepare_s["frame"])}
 

@@ -77,7 +77,9 @@ def real_tables(real: dict[str, Any]) -> str:
              "CC BY 4.0). Target = the earlier frame (the taught view).",
              "",
              f"Methods: `ours` = register(frame, target frame prepared once), no guess; `ours_cloud` = the same on "
-             f"coloured clouds (image stage on their renderings); `ours_init` = `ours` with init = I (IPE's guess); `reference` = "
+             f"coloured clouds (image stage on their renderings); `ours_init` = `ours` with init = I (IPE's guess); "
+             f"`ours_k2` = IPE's second iteration: `ours` again with init = `ours`' estimate "
+             f"(off the truth by its error, as the camera is at k = 2), where `ours` converged; `reference` = "
              f"the paper's FPFH + FGR + 3-scale coloured ICP (always claims). Pairs: at most {d['per_bin']} per "
              f"motion bin (seed {d['seed']}), methods in alternating order.",
              "",
@@ -95,7 +97,10 @@ def real_tables(real: dict[str, Any]) -> str:
                   f"{_f(fl['E_R_median'], 1, 4)}, p90 {_f(fl['E_R_p90'], 1, 4)}.",
                   f"Speed (median s): ours_init {_f(sp['ours_init']['0.5-2deg'], 1, 3)} on 0.5-2deg, "
                   f"{_f(sp['ours_init']['ipe_like'], 1, 3)} IPE-like; ours {_f(sp['ours']['0.5-2deg'], 1, 3)} / "
-                  f"{_f(sp['ours']['ipe_like'], 1, 3)}; target preparation {_f(sp['prepare_s'], 1, 3)} "
+                  f"{_f(sp['ours']['ipe_like'], 1, 3)}; ours_k2 {_f(sp['ours_k2']['0.5-2deg'], 1, 3)} / "
+                  f"{_f(sp['ours_k2']['ipe_like'], 1, 3)} (IPE-like: {sp['ours_k2']['ipe_like_pairs']} pairs, converged "
+                  f"{_f(sp['ours_k2']['ipe_like_converged'])}, E_t median {_f(sp['ours_k2']['ipe_like_E_t_median'], 1000, 1)} mm); "
+                  f"target preparation {_f(sp['prepare_s'], 1, 3)} "
                   f"(frame), {_f(sp['prepare_cloud_s'], 1, 3)} (cloud) over {sp['targets']} targets.",
                   f"Verdict agreement (ours vs ours_cloud on converged): {_f(res['verdict_agreement'])}.", ""]
     lines += ["### calibration (held out, leave one sequence out)", "",

@@ -51,6 +51,11 @@ def test_quick_real_suite_on_one_sequence(tmp_path: Path) -> None:
     assert 0 <= fl["pairs"] <= fl["of"] <= n
     sp = seq["speed"]
     assert sp["prepare_s"] > 0 and sp["targets"] >= 1
+    k2 = [r["ours_k2"] for r in seq["rows"] if r["ours"]["converged"]]
+    assert all(r["ours_k2"] is None for r in seq["rows"] if not r["ours"]["converged"])
+    if k2:   # IPE's second iteration: guessed from the first estimate, it converges where the first did
+        assert sp["ours_k2"]["ipe_like_pairs"] == sum(r["bin"] in IPE_BINS for r in seq["rows"] if r["ours"]["converged"])
+        assert all(r["converged"] for r in k2), [r["failure"] for r in k2]
     row = seq["rows"][0]
     assert set(row) >= {"pair", "bin", "angle_deg", "translation_m", "ours_vs_reference", *METHODS}
     assert set(row["ours"]) >= {"E_t", "E_R", "converged", "failure", "seconds", "raw_t_m", "bound_t_m", "bound_R",
