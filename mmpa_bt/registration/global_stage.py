@@ -2,7 +2,9 @@
 
 The given ``init_T_target_source`` is refined at the coarsest level and scored; when it then
 explains the data (score >= ``init_accept_score``) the global stage is skipped, except on a
-flat target with images (its geometry cannot judge an init: any in-plane slide fits). The global
+flat target with images (its geometry cannot judge an init: any in-plane slide fits). There the
+init is scored as it is, as the image estimate is, and refined only when the image stage finds
+nothing. The global
 stage runs FPFH + FGR first (then the ORB image stage and FGR with derived seeds while no
 candidate reaches ``init_accept_score``); on a flat target the image stage first and FGR only
 when it finds nothing. Each candidate is refined at the coarsest level and scored
@@ -88,10 +90,13 @@ class GlobalMethods:
         return StageFailed(f"no coarse alignment: {why}" + ("" if has_init else " (no init given)"))
 
 
-def init_stage(T_init: np.ndarray, src: Source, ref: PreparedReference, cfg: RegistrationConfig
-               ) -> dict[Candidate, Scored]:
-    """``{INIT: scored}`` for the coarsely refined init, or ``{}`` when ICP finds nothing from it."""
-    got = coarse_refine(T_init, src, ref, cfg)
+def init_stage(T_init: np.ndarray, src: Source, ref: PreparedReference, cfg: RegistrationConfig,
+               refine: bool = True) -> dict[Candidate, Scored]:
+    """``{INIT: scored}`` for the coarsely refined init, or ``{}`` when ICP finds nothing from it.
+
+    ``refine=False``: the init scored as is (a flat target with images, where the image stage
+    decides: coarse ICP would slide the init in the plane, as it would the image estimate)."""
+    got = coarse_refine(T_init, src, ref, cfg, refine=refine)
     return {} if got is None else {INIT: got}
 
 

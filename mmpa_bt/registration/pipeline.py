@@ -19,7 +19,8 @@ Pipeline (seconds per stage in ``RegistrationResult.stages``; the modules named 
    depth, one voxel grid per level, seeded caps on the point count.
 3. ``init`` (:mod:`.global_stage`, :mod:`.refine`): the given ``init_T_target_source`` refined
    at the coarsest level; when it then explains the data (score >= ``init_accept_score``) the
-   global stage is skipped.
+   global stage is skipped (not on a flat target with images: there the init is scored as is and
+   the image stage decides).
 4. ``global`` (:mod:`.global_stage`, :mod:`.fgr`, :mod:`.image`): FPFH + FGR (geometric); the
    image stage (ORB keypoints lifted to 3D, RANSAC) when the target is flat (geometrically
    unreliable) or FGR scores low, and both inputs have an image: an RGB-D frame, or a coloured cloud
@@ -54,7 +55,7 @@ from typing import Any
 
 import numpy as np
 
-from mmpa_bt.registration.candidate import INIT, Candidate, Method, Refined, Scored
+from mmpa_bt.registration.candidate import IMAGE, INIT, Candidate, Method, Refined, Scored
 from mmpa_bt.registration.color_alignment import aligned_input
 from mmpa_bt.registration.config import RegistrationConfig, config_or_default
 from mmpa_bt.registration.corroborate import corroborate, cross_check, small_correction
@@ -148,17 +149,22 @@ def _register(run: _Run, source: Any, target: Any, T_init: np.ndarray | None,
     run.fields["colored"] = src.colored
     check_enough_points(src, ref, cfg)
 
+    planar = ref.planarity < cfg.planar_eigenvalue
+    methods = GlobalMethods(source, src, ref, cfg, planar)
+    flat_with_image = planar and methods.image_ok        # the image stage decides (see global_stage)
     candidates: dict[Candidate, Scored] = {}
     if T_init is not None:
         with run.stage("init"):
-            candidates = init_stage(T_init, src, ref, cfg)
-        if candidates:
-            run.fields["init_score"] = candidates[INIT].score
-    planar = ref.planarity < cfg.planar_eigenvalue
-    methods = GlobalMethods(source, src, ref, cfg, planar)
+            candidates = init_stage(T_init, src, ref, cfg, refine=not flat_with_image)
     if needs_global(candidates, cfg, planar, methods.image_ok):
         with run.stage("global"):
             global_stage(methods, candidates, planar)
+    if flat_with_image and T_init is not None and IMAGE not in candidates:
+        with run.stage("init"):                        # no image estimate after all: the init refined
+            candidates.pop(INIT, None)
+            candidates.update(init_stage(T_init, src, ref, cfg))
+    if INIT in candidates:
+        run.fields["init_score"] = candidates[INIT].score
     run.note_candidates(candidates)
     if not candidates:
         raise methods.failure(has_init=T_init is not None)
