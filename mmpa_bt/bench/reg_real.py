@@ -37,7 +37,7 @@ import numpy as np
 from mmpa_bt.geometry import E_R, E_t
 
 __all__ = ["METHODS", "SUCCESS_T", "SUCCESS_R", "WRONG_T", "WRONG_R", "AGREE_T", "AGREE_R", "CAL_QUANTILE",
-           "UNCERTAINTY_FIELDS", "run_real", "summary", "sequence_figures", "floor", "calibration"]
+           "UNCERTAINTY_FIELDS", "run_real", "summary", "sequence_figures", "floor", "calibration", "pooled_figures"]
 
 METHODS = ("ours", "ours_cloud", "ours_init", "reference")
 #: a success: converged and E_t < SUCCESS_T (m) and E_R < SUCCESS_R
@@ -219,6 +219,20 @@ def sequence_figures(rows: list[dict[str, Any]], prepare_s: dict[str, list[float
     return out
 
 
+def pooled_figures(by_sequence: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
+    """Figures over every sequence's pairs together: their number, the frame / cloud verdict agreement,
+    the silent wrongs of ours and ours_cloud, and ours_k2's median seconds on IPE-like pairs."""
+    from mmpa_bt.bench.real_data import IPE_BINS
+
+    rows = [r for rs in by_sequence.values() for r in rs]
+    agree = [r["ours"]["converged"] == r["ours_cloud"]["converged"] for r in rows]
+    k2 = [r["ours_k2"]["seconds"] for r in rows if r["ours_k2"] is not None and r["bin"] in IPE_BINS]
+    return {"pairs": len(rows), "verdict_agreement": float(np.mean(agree)) if rows else None,
+            "verdict_agreement_n": int(sum(agree)),
+            "silent_wrong_n": {m: int(sum(bool(r[m]["silent_wrong"]) for r in rows)) for m in ("ours", "ours_cloud")},
+            "ours_k2_ipe_like_median_s": _median(k2), "ours_k2_ipe_like_pairs": len(k2)}
+
+
 def _calibration_points(rows: list[dict[str, Any]], axis: str) -> list[tuple[float, float, float]]:
     """(E, raw, bound) of ``ours`` rows with an estimate and a bound whose failure is None or the
     uncertainty gate's (``uncertain...``); ``axis`` "t" (E_t, m) or "R" (E_R)."""
@@ -291,8 +305,8 @@ def calibration(by_sequence: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
 
 def run_real(per_bin: int | None, sequences: Sequence[str] | None = None, seed: int = 0,
              progress: Callable[[str], None] = print) -> dict[str, Any]:
-    """Run the suite over ``sequences`` (default: all of SEQUENCES); ``{sequence: figures, "calibration",
-    "definitions"}``, JSON-serialisable."""
+    """Run the suite over ``sequences`` (default: all of SEQUENCES); ``{sequence: figures, "pooled",
+    "calibration", "definitions"}``, JSON-serialisable."""
     from mmpa_bt.bench.real_data import SEQUENCES
 
     names = list(SEQUENCES) if sequences is None else list(sequences)
@@ -307,6 +321,7 @@ def run_real(per_bin: int | None, sequences: Sequence[str] | None = None, seed: 
         first += len(rows)
         all_rows[name] = rows
         out[name] = sequence_figures(rows, prepare_s)
+    out["pooled"] = pooled_figures(all_rows)
     out["calibration"] = calibration(all_rows)
     out["definitions"] = {"SUCCESS_T": SUCCESS_T, "SUCCESS_R": SUCCESS_R, "WRONG_T": WRONG_T, "WRONG_R": WRONG_R,
                           "AGREE_T": AGREE_T, "AGREE_R": AGREE_R, "per_bin": per_bin, "seed": seed,

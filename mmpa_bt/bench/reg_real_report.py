@@ -103,6 +103,13 @@ def real_tables(real: dict[str, Any]) -> str:
                   f"target preparation {_f(sp['prepare_s'], 1, 3)} "
                   f"(frame), {_f(sp['prepare_cloud_s'], 1, 3)} (cloud) over {sp['targets']} targets.",
                   f"Verdict agreement (ours vs ours_cloud on converged): {_f(res['verdict_agreement'])}.", ""]
+    po = real.get("pooled")
+    if po:
+        lines += ["### all sequences", "",
+                  f"{po['pairs']} pairs: frame and cloud verdicts agree on {po['verdict_agreement_n']} "
+                  f"({_f(po['verdict_agreement'])}); silently wrong: ours {po['silent_wrong_n']['ours']}, ours_cloud "
+                  f"{po['silent_wrong_n']['ours_cloud']}; ours_k2 median {_f(po['ours_k2_ipe_like_median_s'], 1, 3)} s over "
+                  f"{po['ours_k2_ipe_like_pairs']} IPE-like pairs.", ""]
     lines += ["### calibration (held out, leave one sequence out)", "",
               "Pairs: `ours` with an estimate and a bound whose failure is none or the uncertainty gate's. The "
               "fit is made on the other sequences and reported on the held-out one.", ""]

@@ -71,6 +71,11 @@ class NearestIndex:
         self._index: Any = None
         self._lock = threading.Lock()
 
+    @property
+    def ready(self) -> bool:
+        """The index is built (or there are no points to index)."""
+        return self._index is not None or not len(self.points)
+
     def prepare(self) -> None:
         """Build the index now (the reference's preparation, not the first query)."""
         with self._lock:
@@ -230,6 +235,8 @@ class PreparedReference:
                              gradient=get("gradient"))
 
             levels = [level(f"level{i}") for i in range(int(meta["n_levels"]))]
+            for lv in levels:                  # as prepare_reference does: not in IPE's first iteration
+                lv.nearest_index().prepare()
             image = None
             if meta["has_image"]:
                 image = ImageFeatures.from_arrays({k[len("image."):]: v for k, v in arrays.items()

@@ -31,7 +31,7 @@ def test_quick_real_suite_on_one_sequence(tmp_path: Path) -> None:
     on_disk = json.loads((tmp_path / "results.json").read_text())
     assert on_disk["real"] == results["real"]              # JSON-serialisable as it is (no numpy types)
     real = on_disk["real"]
-    assert set(real) == {SEQUENCE, "calibration", "definitions"}
+    assert set(real) == {SEQUENCE, "pooled", "calibration", "definitions"}
     seq = real[SEQUENCE]
     n = seq["ours"]["pairs"]
     assert n > 0 and len(lines) == n == len(seq["rows"])
@@ -65,6 +65,10 @@ def test_quick_real_suite_on_one_sequence(tmp_path: Path) -> None:
     cal = real["calibration"]["by_sequence"][SEQUENCE]
     assert cal["k_t"] is None and cal["n_fit_t"] == 0       # leave-one-out: no other sequence to fit on
     assert cal["within_bound_t"] is None or _rate(cal["within_bound_t"])
+    po = real["pooled"]         # one sequence: the pooled figures are its own
+    assert po["pairs"] == n and po["verdict_agreement"] == seq["verdict_agreement"]
+    assert po["silent_wrong_n"]["ours"] == seq["ours"]["silent_wrong_n"]
+    assert po["ours_k2_ipe_like_pairs"] == sp["ours_k2"]["ipe_like_pairs"]
     tables = (tmp_path / "tables.md").read_text()
     assert f"### {SEQUENCE}" in tables and "| ours_cloud |" in tables and "CC BY 4.0" in tables
     assert (tmp_path / "calibration.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

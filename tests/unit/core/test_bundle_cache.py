@@ -83,6 +83,7 @@ def test_prepared_reference_is_cached_and_reused(bundle_dir: Path, monkeypatch) 
     for a, b in zip(first.levels, second.levels):
         np.testing.assert_array_equal(a.points, b.points)
         np.testing.assert_array_equal(a.gradient, b.gradient)
+        assert b.nearest_index().ready          # built at load, not in IPE's first registration
     np.testing.assert_allclose(first.fpfh, second.fpfh, rtol=1e-6)
     # the cached one registers exactly like the fresh one
     source = _frame(seed=1)
