@@ -229,3 +229,28 @@ def test_a_sloped_box_scene_is_not_degenerate():
         assert not result.degenerate, result.eigenvalues
         assert result.converged, result.failure
         assert E_t(inv_T(T0) @ Tk, result.T_target_source) < 0.01
+
+
+@pytest.mark.parametrize(("kind", "image_found"), [("printed", True), ("uniform", False)])
+def test_on_a_flat_target_the_guess_is_refined_only_without_an_image_estimate(kind, image_found, monkeypatch):
+    """A flat target with images: the image stage decides, so the guess is scored as it is (coarse
+    ICP would slide it in the plane); when the image stage finds nothing (a plane of one colour),
+    the guess is refined at the coarsest level after all, as on any other target."""
+    import mmpa_bt.registration.global_stage as global_stage
+
+    calls: list[bool] = []
+    real = global_stage.coarse_refine
+
+    def spy(T0, src, ref, cfg, refine=True):
+        calls.append(refine)
+        return real(T0, src, ref, cfg, refine=refine)
+
+    monkeypatch.setattr(global_stage, "coarse_refine", spy)
+    result, _ = _register_board(kind, np.random.default_rng(11))
+    assert calls[0] is False                               # the guess, scored as it is
+    if image_found:
+        assert result.global_method == "image" and result.converged, result.failure
+        assert not any(calls)                              # nothing slid by coarse ICP
+    else:
+        assert result.global_method is None and result.degenerate   # the guess, refined, flagged
+        assert calls[-1] is True
