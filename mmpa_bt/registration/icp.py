@@ -57,21 +57,62 @@ def twist_to_T(xi: np.ndarray) -> np.ndarray:
 
 @dataclass
 class Correspondences:
-    """Matched pairs at one transform: transformed source points, target indices, residual mask."""
+    """Matched pairs at one transform: transformed source points, target indices, residual mask.
+
+    ``moved`` is every source point in the target frame. ``nearest_m`` is, per source point, the
+    distance to its nearest target point (m), or a lower bound of it that already exceeds the
+    search distance; a later search from a nearby transform uses them to skip points that cannot
+    have come within reach (see :func:`correspond`)."""
 
     p: np.ndarray           # (M, 3) source points in the target frame
     src_index: np.ndarray   # (M,)
     tgt_index: np.ndarray   # (M,)
     distance: np.ndarray    # (M,)
     n_source: int
+    moved: np.ndarray | None = None       # (N, 3)
+    nearest_m: np.ndarray | None = None   # (N,)
 
 
-def correspond(src_pts: np.ndarray, tgt: Level, T: np.ndarray, max_distance_m: float) -> Correspondences:
+#: relative margin on the skip test of :func:`correspond` (rounding of the distances)
+_SKIP_MARGIN = 1e-9
+
+
+def correspond(src_pts: np.ndarray, tgt: Level, T: np.ndarray, max_distance_m: float,
+               previous: Correspondences | None = None) -> Correspondences:
+    """The pairs of ``src_pts`` (source frame, m) moved by ``T`` with their nearest ``tgt`` points
+    within ``max_distance_m``.
+
+    ``previous``: the answer for the same points at an earlier transform (the ICP iteration
+    before). A point's nearest distance changes by at most how far the point moved, so a point
+    whose earlier distance minus its move still exceeds ``max_distance_m`` is not searched again:
+    it cannot have a pair. The pairs are exactly those of a full search.
+
+    The last two answers of a level are kept (read-only): the verdict asks the finest level again
+    at the final estimate (precision, constraints, the re-estimate's first iteration), and the same
+    question gets the same pairs without a search."""
+    key = (T.tobytes(), float(max_distance_m))
+    recent = tgt.recent_correspondences
+    for points, k, c in recent:
+        if points is src_pts and k == key:
+            return c
     P = src_pts @ T[:3, :3].T + T[:3, 3]
-    d, idx = tgt.nearest(P, max_distance_m)
-    m = np.isfinite(d)
+    n = len(P)
+    index = tgt.nearest_index()
+    if previous is not None and previous.moved is not None and len(previous.moved) == n:
+        nearest_m = previous.nearest_m - np.sqrt(np.sum((P - previous.moved) ** 2, axis=1))
+        ask = np.flatnonzero(~(nearest_m > max_distance_m * (1.0 + _SKIP_MARGIN)))
+        nearest_idx = np.full(n, len(tgt.points), dtype=np.int64)
+        nearest_m[ask], nearest_idx[ask] = index.nearest(P[ask])
+    else:
+        nearest_m, nearest_idx = index.nearest(P)
+    m = nearest_m <= max_distance_m
     si = np.flatnonzero(m)
-    return Correspondences(p=P[m], src_index=si, tgt_index=idx[m], distance=d[m], n_source=len(src_pts))
+    c = Correspondences(p=P[m], src_index=si, tgt_index=nearest_idx[m], distance=nearest_m[m], n_source=n,
+                        moved=P, nearest_m=nearest_m)
+    for a in (c.p, c.src_index, c.tgt_index, c.distance, c.moved, c.nearest_m):
+        a.flags.writeable = False
+    tgt.recent_correspondences = [(src_pts, key, c)] + recent[:1]
+    return c
 
 
 def evaluate(src: Level, tgt: Level, T: np.ndarray, max_distance_m: float, color_tolerance: float | None = None
@@ -163,8 +204,9 @@ def icp(src: Level, tgt: Level, T_init: np.ndarray, max_distance_m: float, max_i
     it = 0
     early = cycled = False
     previous: np.ndarray | None = None
+    c = None
     for it in range(1, max_iterations + 1):  # noqa: B007  (`it` is reported after the loop)
-        c = correspond(src.points, tgt, T, max_distance_m)
+        c = correspond(src.points, tgt, T, max_distance_m, previous=c)
         n_corr = len(c.p)
         if n_corr < min_correspondences:
             raise RuntimeError(f"only {n_corr} correspondences within {max_distance_m * 1000:.1f} mm")

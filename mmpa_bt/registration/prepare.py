@@ -87,23 +87,28 @@ class NearestIndex:
                     raise RuntimeError(f"open3d could not index {len(self.points)} points")
                 self._index = index
 
-    def query(self, query: np.ndarray, max_distance_m: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(distance m, index) of the nearest point to each row of ``query`` when it lies within
-        ``max_distance_m`` (one for all, or one per query row); ``inf`` and ``len(points)`` where
-        none does, as scipy's bounded ``cKDTree.query``."""
+    def nearest(self, query: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(distance m, index) of the nearest point to each row of ``query``, however far;
+        ``inf`` and ``len(points)`` when there are no points."""
         n = len(query)
-        dist = np.full(n, np.inf)
-        idx = np.full(n, len(self.points), dtype=np.int64)
         if n == 0 or len(self.points) == 0:
-            return dist, idx
+            return np.full(n, np.inf), np.full(n, len(self.points), dtype=np.int64)
         import open3d as o3d
 
         self.prepare()
         found, d2 = self._index.knn_search(o3d.core.Tensor(np.ascontiguousarray(query, dtype=np.float64)), 1)
-        d = np.sqrt(d2.numpy()[:, 0])
+        return np.sqrt(d2.numpy()[:, 0]), found.numpy()[:, 0].astype(np.int64)
+
+    def query(self, query: np.ndarray, max_distance_m: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(distance m, index) of the nearest point to each row of ``query`` when it lies within
+        ``max_distance_m`` (one for all, or one per query row); ``inf`` and ``len(points)`` where
+        none does, as scipy's bounded ``cKDTree.query``."""
+        d, found = self.nearest(query)
         hit = d <= max_distance_m
+        dist = np.full(len(query), np.inf)
+        idx = np.full(len(query), len(self.points), dtype=np.int64)
         dist[hit] = d[hit]
-        idx[hit] = found.numpy()[hit, 0]
+        idx[hit] = found[hit]
         return dist, idx
 
 
@@ -123,6 +128,8 @@ class Level:
     gradient: np.ndarray | None = None
     _tree: Any = field(default=None, repr=False)
     _near: NearestIndex | None = field(default=None, repr=False)
+    #: the last answers of :func:`~mmpa_bt.registration.icp.correspond` on this level
+    recent_correspondences: list[Any] = field(default_factory=list, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.points)
