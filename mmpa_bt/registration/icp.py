@@ -69,8 +69,8 @@ class Correspondences:
     tgt_index: np.ndarray   # (M,)
     distance: np.ndarray    # (M,)
     n_source: int
-    moved: np.ndarray | None = None       # (N, 3)
-    nearest_m: np.ndarray | None = None   # (N,)
+    moved: np.ndarray       # (N, 3)
+    nearest_m: np.ndarray   # (N,)
 
 
 #: relative margin on the skip test of :func:`correspond` (rounding of the distances)
@@ -98,7 +98,7 @@ def correspond(src_pts: np.ndarray, tgt: Level, T: np.ndarray, max_distance_m: f
     P = src_pts @ T[:3, :3].T + T[:3, 3]
     n = len(P)
     index = tgt.nearest_index()
-    if previous is not None and previous.moved is not None and len(previous.moved) == n:
+    if previous is not None and len(previous.moved) == n:
         nearest_m = previous.nearest_m - np.sqrt(np.sum((P - previous.moved) ** 2, axis=1))
         ask = np.flatnonzero(~(nearest_m > max_distance_m * (1.0 + _SKIP_MARGIN)))
         nearest_idx = np.full(n, len(tgt.points), dtype=np.int64)
@@ -203,7 +203,7 @@ def icp(src: Level, tgt: Level, T_init: np.ndarray, max_distance_m: float, max_i
     n_corr = 0
     it = 0
     early = cycled = False
-    previous: np.ndarray | None = None
+    previous_xi: np.ndarray | None = None
     c = None
     for it in range(1, max_iterations + 1):  # noqa: B007  (`it` is reported after the loop)
         c = correspond(src.points, tgt, T, max_distance_m, previous=c)
@@ -232,7 +232,7 @@ def icp(src: Level, tgt: Level, T_init: np.ndarray, max_distance_m: float, max_i
         xi = S @ xn
         if not np.all(np.isfinite(xi)):
             raise RuntimeError("ICP update is not finite")
-        if previous is not None and _undoes(xi, previous):
+        if previous_xi is not None and _undoes(xi, previous_xi):
             T = twist_to_T(0.5 * xi) @ T
             early = cycled = True
             break
@@ -240,7 +240,7 @@ def icp(src: Level, tgt: Level, T_init: np.ndarray, max_distance_m: float, max_i
         if np.max(np.abs(xi)) < tolerance:
             early = True
             break
-        previous = xi
+        previous_xi = xi
     return IcpOutcome(T=T, iterations=it, converged_early=early, n_correspondences=n_corr, information=A,
                       cycled=cycled)
 
